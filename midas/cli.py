@@ -1,0 +1,157 @@
+"""The ``midas`` command line: ``midas envs``, ``midas demos``, ``midas inspect``.
+
+User mistakes raise :class:`midas.errors.MidasError`; ``main`` prints its one-sentence message and exits with status 2,
+without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+import warnings
+from pathlib import Path
+
+from midas.errors import MidasError
+
+
+def _quiet_third_party() -> None:
+    # gymnasium warns about Meta-World's env registration on import; nothing a user can act on.
+    warnings.filterwarnings("ignore", module="gymnasium")
+    warnings.filterwarnings("ignore", message="Constant\(s\) may be too high")
+    os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+# -- midas envs ---------------------------------------------------------------------------------------------------------
+def cmd_envs(args: argparse.Namespace) -> int:
+    from midas.envs.tasks import SPLITS, TASKS, resolve_tasks
+
+    names = resolve_tasks(args.split) if args.split else list(TASKS)
+    if args.json:
+        print(json.dumps({"tasks": {n: {"instruction": TASKS[n].instruction, "paraphrases": list(TASKS[n].paraphrases)}
+                                    for n in names},
+                          "splits": {k: list(v) for k, v in SPLITS.items()}}, indent=2))
+        return 0
+    membership = {n: [s for s, members in SPLITS.items() if n in members and s != "MT50"] for n in names}
+    width = max(len(n) for n in names)
+    print(f"{'task':<{width}}  {'splits':<22}  instruction (paraphrases)")
+    for n in names:
+        spec = TASKS[n]
+        print(f"{n:<{width}}  {','.join(membership[n]):<22}  {spec.instruction} ({'; '.join(spec.paraphrases)})")
+    print()
+    for split, members in SPLITS.items():
+        print(f"{split} ({len(members)}): {', '.join(members)}")
+    return 0
+
+
+# -- midas demos --------------------------------------------------------------------------------------------------------
+def _summary_lines(episodes, path: Path) -> list[str]:
+    import numpy as np
+
+    lengths = np.array([ep.length for ep in episodes])
+    lines = [f"dataset {path}: {len(episodes)} episode(s), {int(lengths.sum())} frames"]
+    for i, ep in enumerate(episodes):
+        lines.append(f"  episode {i}: task {ep.task!r} ({ep.instruction!r}), {ep.length} steps,"
+                     f" success={ep.success}, seed {ep.seed}, reset {ep.reset.get('kind')}")
+    lines.append(f"  length mean {lengths.mean():.1f}, min {lengths.min()}, max {lengths.max()}")
+    return lines
+
+
+def cmd_demos(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from midas.config import EnvConfig
+    from midas.data.episodes import write_episodes
+    from midas.envs.experts import collect_demonstrations
+    from midas.envs.metaworld_env import ChunkedMetaWorldEnv
+    from midas.envs.resets import parse_reset
+    from midas.envs.tasks import get_task
+    from midas.io import ensure_writable_dir
+
+    task = get_task(args.task)
+    if args.num <= 0:
+        raise MidasError(f"--num is {args.num}: expected a positive number of demonstrations.")
+    out = Path(args.out)
+    if out.exists() and not args.overwrite:
+        raise MidasError(f"Output folder {str(out)!r} already exists: expected a new path (or pass --overwrite).")
+    ensure_writable_dir(out.parent if out.parent != Path("") else Path("."))
+    reset = parse_reset(args.reset, task.name)
+    env = ChunkedMetaWorldEnv(task.name, reset, EnvConfig(max_episode_steps=args.max_steps), seed=args.seed)
+    start = time.time()
+    with tqdm(total=args.num, desc=f"demos {task.name}", unit="demo", disable=args.quiet) as bar:
+        result = collect_demonstrations(env, args.num, args.seed, args.max_tries, progress=bar)
+    env.close()
+    write_episodes(out, result.episodes, overwrite=args.overwrite,
+                   extra_info={"collection": {"task": task.name, "num": args.num, "seed": args.seed, "reset": args.reset,
+                                              "attempts": result.attempts, "failures": result.failures}})
+    print(f"kept {len(result.episodes)} successful demonstration(s) of {task.name} out of {result.attempts} tries"
+          f" ({result.failures} failed and discarded) in {time.time() - start:.1f} s")
+    print("\n".join(_summary_lines(result.episodes, out)))
+    return 0
+
+
+# -- midas inspect ------------------------------------------------------------------------------------------------------
+def cmd_inspect(args: argparse.Namespace) -> int:
+    from midas.data.episodes import read_episodes, read_info
+
+    episodes = read_episodes(args.path)
+    info = read_info(args.path)
+    print("\n".join(_summary_lines(episodes, Path(args.path))))
+    collection = info.get("midas", {}).get("collection")
+    if collection:
+        print(f"  collected with: {json.dumps(collection, sort_keys=True)}")
+    return 0
+
+
+# -- parser -------------------------------------------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="midas", description="MiDAS: adapt generalist robot policies to new tasks from minimal data.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("envs", help="list the Meta-World tasks, their instructions and the splits",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--split", help="only the tasks of this split (MT50, ML45-train, ML45-test, ML10-train, ML10-test)"
+                   " or a comma-separated list of tasks")
+    p.add_argument("--json", action="store_true", help="print machine-readable JSON")
+    p.set_defaults(func=cmd_envs)
+
+    p = sub.add_parser("demos", help="collect successful scripted-expert demonstrations of a task",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--task", required=True, help="Meta-World task name, e.g. door-lock")
+    p.add_argument("--num", type=int, default=1, help="K: successful demonstrations to keep")
+    p.add_argument("--seed", type=int, default=0, help="seed of the reset configurations")
+    p.add_argument("--reset", default="near:0.02",
+                   help="reset distribution: full, fixed[:V] or near:R[:V] (R metres around Meta-World variation V)")
+    p.add_argument("--out", required=True, help="output dataset folder (LeRobot v3.0 layout); must not exist yet")
+    p.add_argument("--max-tries", type=int, default=None, help="give up after this many episodes (default 10 x num)")
+    p.add_argument("--max-steps", type=int, default=500, help="primitive-step limit of an episode")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output folder (only once complete)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_demos)
+
+    p = sub.add_parser("inspect", help="validate a demonstration/rollout dataset and summarise it",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("path", help="dataset folder")
+    p.set_defaults(func=cmd_inspect)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    _quiet_third_party()
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except MidasError as error:
+        print(f"midas {args.command}: error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"midas {args.command}: interrupted; files already written are intact.", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,99 @@
+"""Scripted demonstrations: Meta-World's hand-written expert policies run through the chunked environment."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from midas.data.episodes import Episode
+from midas.envs.metaworld_env import ChunkedMetaWorldEnv
+from midas.errors import MidasError
+
+
+class ScriptedExpert:
+    """Meta-World's scripted policy for one task, queried per primitive step from the 39-d state."""
+
+    def __init__(self, task: str):
+        from metaworld.policies import ENV_POLICY_MAP
+
+        self._policy = ENV_POLICY_MAP[f"{task}-v3"]()
+
+    def act(self, state: np.ndarray) -> np.ndarray:
+        return np.clip(np.asarray(self._policy.get_action(np.asarray(state, dtype=np.float64))), -1.0, 1.0)
+
+
+def episode_seed(seed: int, attempt: int) -> int:
+    """The reset seed of attempt ``attempt`` of a collection run with seed ``seed``: reproducible one by one."""
+    return int(np.random.SeedSequence([seed, attempt]).generate_state(1)[0])
+
+
+def run_expert_episode(env: ChunkedMetaWorldEnv, expert: ScriptedExpert, seed: int) -> Episode:
+    """Reset ``env`` with ``seed`` and run the expert closed-loop, primitive step by primitive step, to success or the limit.
+
+    The expert reacts at every step (it is a feedback controller); the chunked MDP view of the episode is built later
+    from the stored per-step data (``midas.data.replay.episode_to_chunks``).
+    """
+    obs, info = env.reset(seed=seed)
+    states, actions, successes = [obs["state"]], [], []
+    state = obs["state"]
+    while env.steps < env.config.max_episode_steps:
+        action = expert.act(state)
+        next_state, success = env.step_primitive(action)
+        state = next_state.astype(np.float32)
+        states.append(state)
+        actions.append(action.astype(np.float32))
+        successes.append(success)
+        if success:
+            break
+    return Episode(
+        task=env.task.name,
+        instruction=env.instruction,
+        states=np.asarray(states, dtype=np.float32),
+        actions=np.asarray(actions, dtype=np.float32),
+        successes=np.asarray(successes, dtype=bool),
+        reset=env.reset_distribution.describe(),
+        config=np.asarray(info["config"], dtype=np.float64),
+        seed=seed,
+        source="scripted_expert",
+    )
+
+
+@dataclass
+class CollectionResult:
+    episodes: list[Episode]
+    attempts: int
+    failures: int
+
+
+def iter_expert_episodes(env: ChunkedMetaWorldEnv, seed: int, max_attempts: int) -> Iterator[Episode]:
+    """Expert episodes with per-attempt seeds, successful or not."""
+    expert = ScriptedExpert(env.task.name)
+    for attempt in range(max_attempts):
+        yield run_expert_episode(env, expert, episode_seed(seed, attempt))
+
+
+def collect_demonstrations(
+    env: ChunkedMetaWorldEnv, num: int, seed: int, max_attempts: int | None = None, progress=None
+) -> CollectionResult:
+    """Collect ``num`` successful expert episodes, discarding failures, within ``max_attempts`` tries (default 10 num)."""
+    if num <= 0:
+        raise MidasError(f"Number of demonstrations is {num}: expected a positive integer.")
+    max_attempts = max_attempts if max_attempts is not None else 10 * num
+    kept: list[Episode] = []
+    attempts = 0
+    for episode in iter_expert_episodes(env, seed, max_attempts):
+        attempts += 1
+        if episode.success:
+            kept.append(episode)
+            if progress is not None:
+                progress.update(1)
+        if len(kept) == num:
+            break
+    if len(kept) < num:
+        raise MidasError(
+            f"The scripted expert succeeded in {len(kept)} of {attempts} tries on {env.task.name}: expected {num}"
+            " successes; raise --max-tries or choose another reset distribution."
+        )
+    return CollectionResult(kept, attempts, attempts - len(kept))
