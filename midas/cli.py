@@ -20,7 +20,7 @@ from midas.errors import MidasError
 def _quiet_third_party() -> None:
     # gymnasium warns about Meta-World's env registration on import; nothing a user can act on.
     warnings.filterwarnings("ignore", module="gymnasium")
-    warnings.filterwarnings("ignore", message="Constant\(s\) may be too high")
+    warnings.filterwarnings("ignore", message=r"Constant\(s\) may be too high")
     os.environ.setdefault("MUJOCO_GL", "egl")
 
 

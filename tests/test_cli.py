@@ -1,0 +1,57 @@
+import subprocess
+import sys
+
+import pytest
+
+from midas.cli import main
+from midas.data.episodes import read_episodes
+
+
+def test_demos_end_to_end(tmp_path, capsys):
+    out = tmp_path / "demos"
+    assert main(["demos", "--task", "door-unlock", "--num", "2", "--seed", "3", "--reset", "near:0.02",
+                 "--out", str(out), "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "kept 2 successful demonstration(s) of door-unlock out of" in printed
+    episodes = read_episodes(out)
+    assert len(episodes) == 2 and all(ep.success for ep in episodes)
+    assert {ep.reset["kind"] for ep in episodes} == {"near"}
+    assert main(["inspect", str(out)]) == 0
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--task", "door-lok"], "Did you mean 'door-lock'"),
+    (["--task", "door-lock", "--num", "0"], "--num is 0"),
+    (["--task", "door-lock", "--reset", "near"], "Bad reset spec"),
+])
+def test_demo_bad_input_is_one_sentence_and_writes_nothing(tmp_path, capsys, args, message):
+    out = tmp_path / "demos"
+    assert main(["demos", *args, "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_unwritable_output(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    assert main(["demos", "--task", "door-lock", "--out", str(blocker / "demos"), "--quiet"]) == 2
+    assert "Cannot write to folder" in capsys.readouterr().err
+
+
+def test_inspect_bad_folder(tmp_path, capsys):
+    (tmp_path / "ds").mkdir()
+    assert main(["inspect", str(tmp_path / "ds")]) == 2
+    assert "no meta/info.json" in capsys.readouterr().err
+
+
+def test_envs_lists_tasks_and_splits(capsys):
+    assert main(["envs", "--split", "ML45-test"]) == 0
+    out = capsys.readouterr().out
+    assert "lock the door" in out and "ML10-test (5)" in out
+
+
+def test_every_subcommand_has_help():
+    for command in ([], ["envs"], ["demos"], ["inspect"]):
+        result = subprocess.run([sys.executable, "-m", "midas.cli", *command, "--help"], capture_output=True, text=True)
+        assert result.returncode == 0 and "usage: midas" in result.stdout
