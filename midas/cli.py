@@ -71,6 +71,8 @@ def cmd_demos(args: argparse.Namespace) -> int:
     from midas.io import ensure_writable_dir
 
     task = get_task(args.task)
+    if not 0 <= args.seed < 2**32:
+        raise MidasError(f"--seed is {args.seed}: expected an integer from 0 to 2**32 - 1.")
     if args.num <= 0:
         raise MidasError(f"--num is {args.num}: expected a positive number of demonstrations.")
     out = Path(args.out)

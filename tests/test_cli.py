@@ -23,6 +23,7 @@ def test_demos_end_to_end(tmp_path, capsys):
     (["--task", "door-lok"], "Did you mean 'door-lock'"),
     (["--task", "door-lock", "--num", "0"], "--num is 0"),
     (["--task", "door-lock", "--reset", "near"], "Bad reset spec"),
+    (["--task", "door-lock", "--seed", "-1"], "--seed is -1"),
 ])
 def test_demo_bad_input_is_one_sentence_and_writes_nothing(tmp_path, capsys, args, message):
     out = tmp_path / "demos"

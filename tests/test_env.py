@@ -133,3 +133,15 @@ def test_observation_and_instruction():
     assert obs["instruction"] == "lock the door"
     assert env.chunk_shape == (10, 4)
     np.testing.assert_allclose(info["config"], task_variation("door-lock", 0))
+
+
+def test_a_failed_reset_leaves_no_episode_to_step():
+    env = ChunkedMetaWorldEnv("box-close", "fixed", seed=0)
+    env.reset(seed=0)
+    config = np.array(task_variation("box-close", 0))
+    config[3:5] = config[0:2]
+    env.reset_distribution = FixedReset(tuple(config))
+    with pytest.raises(MidasError):
+        env.reset()
+    with pytest.raises(MidasError, match="reset"):
+        env.step_chunk(np.zeros((10, 4)))

@@ -104,3 +104,21 @@ def test_save_load_round_trip(tmp_path):
     np.testing.assert_array_equal(replay.main.arrays()["state"], restored.main.arrays()["state"])
     with pytest.raises(MidasError, match="missing or malformed"):
         restored.load(tmp_path / "nowhere")
+
+
+def test_recording_past_the_first_success_is_not_part_of_the_chunked_episode():
+    episode = make_episode(length=25)
+    episode.successes[12] = True  # first success at step 13; steps 14-25 were recorded after it
+    chunks = episode_to_chunks(episode, EnvConfig())
+    np.testing.assert_array_equal(chunks["steps"], [10, 3])
+    np.testing.assert_array_equal(chunks["terminal"], [0, 1])
+
+
+def test_empty_add_is_a_no_op_and_mismatched_state_is_refused(tmp_path):
+    replay = SuccessBalancedReplay(SPEC, ReplayConfig(capacity=50))
+    replay.add_episode(transitions(0), succeeded=True)
+    assert len(replay.main) == 0
+    replay.add_episode(transitions(10), succeeded=True)
+    replay.save(tmp_path / "replay")
+    with pytest.raises(MidasError, match="missing or malformed"):
+        SuccessBalancedReplay(SPEC, ReplayConfig(capacity=20)).load(tmp_path / "replay")

@@ -112,3 +112,9 @@ def test_inconsistent_frame_ranges(dataset):
     pq.write_table(table, dataset / EPISODES_FILE)
     with pytest.raises(MidasError, match="frame range"):
         read_episodes(dataset)
+
+
+def test_info_that_is_not_an_object(dataset):
+    (dataset / "meta/info.json").write_text("[]")
+    with pytest.raises(MidasError, match="not a dataset description"):
+        read_episodes(dataset)

@@ -230,6 +230,11 @@ def read_info(path: str | Path) -> dict[str, Any]:
         raise MidasError(f"Dataset {str(root)!r} has no meta/info.json: expected a midas/LeRobot v3.0 dataset folder.") from None
     except json.JSONDecodeError as error:
         raise MidasError(f"{str(info_file)!r} is not valid JSON ({error.msg} at line {error.lineno}).") from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise MidasError(f"Cannot read {str(info_file)!r} ({error}): expected a UTF-8 JSON file.") from None
+    if not isinstance(info, dict) or not isinstance(info.get("midas"), dict) or not isinstance(info.get("features"), dict):
+        raise MidasError(f"{str(info_file)!r} is not a dataset description: expected a JSON object with 'features' and"
+                         " 'midas' objects.")
     if info.get("codebase_version") != CODEBASE_VERSION:
         raise MidasError(f"{str(info_file)!r} has codebase_version {info.get('codebase_version')!r}: expected {CODEBASE_VERSION!r}.")
     version = (info.get("midas") or {}).get("format_version")
@@ -264,23 +269,31 @@ def read_episodes(path: str | Path) -> list[Episode]:
     episodes = []
     for i, row in enumerate(rows):
         lo, hi = row["dataset_from_index"], row["dataset_to_index"]
+        if not all(isinstance(row[k], int) for k in ("dataset_from_index", "dataset_to_index", "length", "episode_index")):
+            raise MidasError(f"{meta_file}: episode row {i} has missing frame indices: expected integers.")
         if not (0 <= lo < hi <= len(actions)) or hi - lo != row["length"] or np.any(episode_column[lo:hi] != row["episode_index"]):
             raise MidasError(f"{meta_file}: episode {row['episode_index']} has frame range [{lo}, {hi}) and length"
                              f" {row['length']}: expected a range of that length whose frames carry its episode_index.")
         try:
             reset = json.loads(row["midas/reset"])
-        except json.JSONDecodeError:
-            raise MidasError(f"{meta_file}: episode {row['episode_index']} has a malformed midas/reset: expected JSON.") from None
-        episode = Episode(
-            task=row["midas/task"],
-            instruction=row["tasks"][0],
-            states=np.concatenate([states[lo:hi], final_states[i : i + 1]]),
-            actions=actions[lo:hi],
-            successes=successes[lo:hi],
-            reset=reset,
-            config=np.asarray(row["midas/config"], dtype=np.float64),
-            seed=int(row["midas/seed"]),
-            source=row["midas/source"],
-        )
+            if not isinstance(reset, dict) or not row["tasks"]:
+                raise TypeError
+        except (json.JSONDecodeError, TypeError):
+            raise MidasError(f"{meta_file}: episode {row['episode_index']} has a malformed midas/reset or no task:"
+                             " expected a JSON object and one instruction.") from None
+        try:
+            episode = Episode(
+                task=row["midas/task"],
+                instruction=row["tasks"][0],
+                states=np.concatenate([states[lo:hi], final_states[i : i + 1]]),
+                actions=actions[lo:hi],
+                successes=successes[lo:hi],
+                reset=reset,
+                config=np.asarray(row["midas/config"], dtype=np.float64),
+                seed=int(row["midas/seed"]),
+                source=row["midas/source"],
+            )
+        except MidasError as error:
+            raise MidasError(f"{data_file}: {error}") from None
         episodes.append(episode)
     return episodes

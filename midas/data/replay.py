@@ -11,6 +11,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+from safetensors import SafetensorError
 from safetensors.numpy import load_file, save_file
 
 from midas.config import EnvConfig, ReplayConfig
@@ -41,8 +42,10 @@ def episode_to_chunks(episode: Episode, env_config: EnvConfig) -> dict[str, np.n
     ``steps`` says how many were). Rewards follow the chunked MDP: -1 per chunk, 0 for the chunk whose steps reach success.
     """
     c, gamma = env_config.chunk_size, env_config.gamma
-    starts = np.arange(0, episode.length, c)
-    ends = np.minimum(starts + c, episode.length)
+    # The chunked MDP ends at the first success; anything recorded after it is not part of the episode.
+    length = int(np.argmax(episode.successes)) + 1 if episode.success else episode.length
+    starts = np.arange(0, length, c)
+    ends = np.minimum(starts + c, length)
     chunks = np.empty((len(starts), c, episode.actions.shape[1]), dtype=np.float32)
     for i, (lo, hi) in enumerate(zip(starts, ends)):
         chunks[i, : hi - lo] = episode.actions[lo:hi]
@@ -90,6 +93,8 @@ class TransitionBuffer:
         if set(batch) != set(self.spec):
             raise MidasError(f"Transition fields {sorted(batch)}: expected exactly {sorted(self.spec)}.")
         n = len(batch["reward"])
+        if n == 0:
+            return
         for name, (shape, _) in self.spec.items():
             value = np.asarray(batch[name])
             if value.shape != (n, *shape):
@@ -122,6 +127,12 @@ class TransitionBuffer:
                 {"capacity": self.capacity, "size": self._size, "next": self._next})
 
     def load_state(self, arrays: dict[str, np.ndarray], counters: dict) -> None:
+        size, position = int(counters["size"]), int(counters["next"])
+        if counters["capacity"] != self.capacity or not 0 <= position < self.capacity or not 0 <= size <= self.capacity:
+            raise KeyError(f"counters {counters} do not fit a buffer of capacity {self.capacity}")
+        for name, (shape, dtype) in self.spec.items():
+            if name not in arrays or arrays[name].shape != (size, *shape) or arrays[name].dtype != np.dtype(dtype):
+                raise KeyError(f"field {name!r} missing or not of shape {(size, *shape)} and dtype {dtype}")
         self._arrays = {name: np.asarray(arrays[name]).copy() for name in self.spec}
         self._size, self._next = int(counters["size"]), int(counters["next"])
 
@@ -177,7 +188,7 @@ class SuccessBalancedReplay:
             counters = json.loads((folder / "replay.json").read_text())
             for name, buffer in (("main", self.main), ("success", self.success)):
                 buffer.load_state(load_file(str(folder / f"{name}.safetensors")), counters[name])
-        except (FileNotFoundError, KeyError, json.JSONDecodeError) as error:
+        except (OSError, KeyError, json.JSONDecodeError, SafetensorError) as error:
             raise MidasError(f"Replay state in {str(folder)!r} is missing or malformed ({error}): expected main.safetensors,"
                              " success.safetensors and replay.json.") from None
 

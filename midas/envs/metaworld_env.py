@@ -173,6 +173,7 @@ class ChunkedMetaWorldEnv:
 
     def reset(self, seed: int | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
         """Start an episode from a configuration drawn from the reset distribution (validated, re-drawn if invalid)."""
+        self._done = True  # a failed reset leaves no episode to step
         if seed is not None:
             self._rng = np.random.default_rng(seed)
             self.raw.seed(seed)

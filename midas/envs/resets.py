@@ -73,6 +73,8 @@ class NearReset:
 
     def sample(self, low: np.ndarray, high: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         config = np.asarray(self.center, dtype=np.float64).copy()
+        if config.shape != low.shape:
+            raise MidasError(f"Near-reset centre has {config.size} values: expected {low.size} for this task.")
         for start in range(0, config.size - 1, 3):
             # Uniform in the disk: radius ~ R sqrt(U), angle ~ U[0, 2 pi).
             r = self.radius * np.sqrt(rng.uniform())

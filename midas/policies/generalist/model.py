@@ -1,0 +1,252 @@
+"""The embedded generalist: a language-conditioned transformer backbone with a flow-matching action-chunk head.
+
+Built like a VLA at a size for 2 CPU cores. The backbone reads one token for the instruction (a cached MiniLM sentence
+embedding) and one token per part of the 39-d Meta-World state (hand, object 1, object 2 at t and at t-1, goal); its
+mean-pooled output tokens are the embedding Stage II learns on. The head denoises a chunk [C, A] with rectified flow:
+action tokens (noisy action + flow time) attend to themselves and cross-attend to the backbone tokens; sampling
+integrates the velocity field with Euler steps from a given initial noise.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from midas.errors import MidasError
+from midas.io import atomic_write_json
+from midas.policies.language import LANGUAGE_DIM, InstructionEncoder
+
+POLICY_TYPE = "midas-generalist"
+FORMAT_VERSION = 1
+# Slices of Meta-World's 39-d observation, one token each.
+STATE_TOKENS = {"hand": (0, 4), "object_1": (4, 11), "object_2": (11, 18), "hand_prev": (18, 22),
+                "object_1_prev": (22, 29), "object_2_prev": (29, 36), "goal": (36, 39)}
+
+
+@dataclass(frozen=True)
+class GeneralistConfig:
+    """Sizes of the generalist (each field documented; saved with every checkpoint)."""
+
+    state_dim: int = 39
+    """Length of the state vector (Meta-World's goal-visible observation)."""
+    chunk_size: int = 10
+    """C: actions per chunk (PARL table: action chunk length 10)."""
+    action_dim: int = 4
+    """A: Meta-World's dx, dy, dz, gripper."""
+    width: int = 128
+    """Token width of backbone and head."""
+    backbone_layers: int = 4
+    head_layers: int = 3
+    heads: int = 4
+    """Attention heads per layer."""
+    ffn_width: int = 256
+    flow_steps: int = 10
+    """Euler steps when sampling (pi0-style 10-step integration)."""
+
+
+class Attention(nn.Module):
+    """Multi-head attention with separate q/k/v/out linear layers, so that LoRA can target each by name."""
+
+    def __init__(self, width: int, heads: int):
+        super().__init__()
+        self.heads = heads
+        self.q_proj, self.k_proj, self.v_proj = (nn.Linear(width, width) for _ in range(3))
+        self.out_proj = nn.Linear(width, width)
+
+    def forward(self, x: torch.Tensor, context: torch.Tensor | None = None) -> torch.Tensor:
+        context = x if context is None else context
+        b, n, w = x.shape
+        split = lambda t: t.view(b, -1, self.heads, w // self.heads).transpose(1, 2)  # noqa: E731  [B, H, N, W/H]
+        out = F.scaled_dot_product_attention(split(self.q_proj(x)), split(self.k_proj(context)), split(self.v_proj(context)))
+        return self.out_proj(out.transpose(1, 2).reshape(b, n, w))
+
+
+class Block(nn.Module):
+    """Pre-norm transformer block; with ``cross`` it also attends to a context (the backbone tokens)."""
+
+    def __init__(self, width: int, heads: int, ffn_width: int, cross: bool = False):
+        super().__init__()
+        self.norm_1 = nn.LayerNorm(width)
+        self.attn = Attention(width, heads)
+        self.cross = Attention(width, heads) if cross else None
+        self.norm_cross = nn.LayerNorm(width) if cross else None
+        self.norm_2 = nn.LayerNorm(width)
+        self.ffn_in = nn.Linear(width, ffn_width)
+        self.ffn_out = nn.Linear(ffn_width, width)
+
+    def forward(self, x: torch.Tensor, context: torch.Tensor | None = None) -> torch.Tensor:
+        x = x + self.attn(self.norm_1(x))
+        if self.cross is not None:
+            x = x + self.cross(self.norm_cross(x), context)
+        return x + self.ffn_out(F.gelu(self.ffn_in(self.norm_2(x))))
+
+
+def flow_time_features(t: torch.Tensor, width: int) -> torch.Tensor:
+    """Sinusoidal features of the flow time t in [0, 1]: ``[B] -> [B, width]``."""
+    half = width // 2
+    freqs = torch.exp(-math.log(1000.0) * torch.arange(half, dtype=torch.float32) / half)
+    angles = 1000.0 * t[:, None] * freqs[None]
+    return torch.cat([angles.sin(), angles.cos()], dim=-1)
+
+
+class GeneralistPolicy(nn.Module):
+    """The embedded generalist; implements :class:`midas.policies.base.BasePolicy`."""
+
+    def __init__(self, config: GeneralistConfig | None = None, encoder: InstructionEncoder | None = None):
+        super().__init__()
+        self.config = config = config or GeneralistConfig()
+        if config.state_dim != 39:
+            raise MidasError(f"Generalist state_dim is {config.state_dim}: expected Meta-World's 39-d observation.")
+        self.chunk_size, self.action_dim, self.embed_dim = config.chunk_size, config.action_dim, config.width
+        self.encoder = encoder or InstructionEncoder()
+        w = config.width
+        self.language_proj = nn.Linear(LANGUAGE_DIM, w)
+        self.state_proj = nn.ModuleDict({name: nn.Linear(hi - lo, w) for name, (lo, hi) in STATE_TOKENS.items()})
+        self.token_type = nn.Parameter(torch.zeros(1 + len(STATE_TOKENS), w))
+        self.backbone = nn.ModuleList(Block(w, config.heads, config.ffn_width) for _ in range(config.backbone_layers))
+        self.backbone_norm = nn.LayerNorm(w)
+        # Action head: noisy action tokens + flow time, self-attention over the chunk, cross-attention to the backbone.
+        self.action_in = nn.Linear(config.action_dim, w)
+        self.time_in = nn.Linear(w, w)
+        self.action_pos = nn.Parameter(torch.zeros(config.chunk_size, w))
+        self.head = nn.ModuleList(Block(w, config.heads, config.ffn_width, cross=True) for _ in range(config.head_layers))
+        self.head_norm = nn.LayerNorm(w)
+        self.velocity_out = nn.Linear(w, config.action_dim)
+        # State normalisation, set from the pretraining data (saved with the weights).
+        self.register_buffer("state_mean", torch.zeros(config.state_dim))
+        self.register_buffer("state_std", torch.ones(config.state_dim))
+        nn.init.normal_(self.token_type, std=0.02)
+        nn.init.normal_(self.action_pos, std=0.02)
+
+    # -- protocol -----------------------------------------------------------------------------------------------------
+    @property
+    def noise_shape(self) -> tuple[int, int]:
+        return (self.chunk_size, self.action_dim)
+
+    def lora_target_modules(self) -> list[str]:
+        return [f"backbone.{i}.{name}" for i in range(len(self.backbone))
+                for name in ("attn.q_proj", "attn.k_proj", "attn.v_proj", "attn.out_proj", "ffn_in", "ffn_out")]
+
+    def head_modules(self) -> list[str]:
+        return ["action_in", "time_in", "action_pos", "head", "head_norm", "velocity_out"]
+
+    def set_state_normalization(self, mean: torch.Tensor, std: torch.Tensor) -> None:
+        self.state_mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
+        self.state_std.copy_(torch.as_tensor(std, dtype=torch.float32).clamp_min(1e-3))
+
+    def _check_obs(self, obs: dict[str, Any]) -> torch.Tensor:
+        state = torch.as_tensor(obs["state"], dtype=torch.float32)
+        if state.ndim != 2 or state.shape[1] != self.config.state_dim:
+            raise MidasError(f"Observation state has shape {tuple(state.shape)}: expected [B, {self.config.state_dim}].")
+        if len(obs["instruction"]) != len(state):
+            raise MidasError(f"{len(obs['instruction'])} instructions for {len(state)} states: expected one per state.")
+        return state
+
+    def tokens(self, obs: dict[str, Any]) -> torch.Tensor:
+        """Backbone output tokens ``[B, 1 + 7, W]``."""
+        state = (self._check_obs(obs) - self.state_mean) / self.state_std
+        language = self.encoder(list(obs["instruction"])).to(state.device)
+        parts = [self.language_proj(language)]
+        parts += [self.state_proj[name](state[:, lo:hi]) for name, (lo, hi) in STATE_TOKENS.items()]
+        x = torch.stack(parts, dim=1) + self.token_type
+        for block in self.backbone:
+            x = block(x)
+        return self.backbone_norm(x)
+
+    def embed(self, obs: dict[str, Any]) -> torch.Tensor:
+        return self.tokens(obs).mean(dim=1)
+
+    def velocity(self, x: torch.Tensor, t: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+        """The flow's velocity at noisy chunk ``x`` [B, C, A] and time ``t`` [B], given backbone tokens."""
+        h = self.action_in(x) + self.action_pos + self.time_in(flow_time_features(t, self.config.width))[:, None]
+        for block in self.head:
+            h = block(h, context)
+        return self.velocity_out(self.head_norm(h))
+
+    def loss(self, batch: dict[str, Any]) -> torch.Tensor:
+        """Rectified-flow loss: x_t = (1 - t) noise + t chunk, regress the velocity chunk - noise at t ~ U[0, 1]."""
+        chunk = torch.as_tensor(batch["chunk"], dtype=torch.float32)
+        if chunk.shape[1:] != self.noise_shape:
+            raise MidasError(f"Action chunks have shape {tuple(chunk.shape)}: expected [B, {self.chunk_size}, {self.action_dim}].")
+        context = self.tokens(batch["obs"])
+        noise = torch.randn_like(chunk)
+        t = torch.rand(len(chunk))
+        x_t = (1 - t[:, None, None]) * noise + t[:, None, None] * chunk
+        return F.mse_loss(self.velocity(x_t, t, context), chunk - noise)
+
+    @torch.no_grad()
+    def sample(self, obs: dict[str, Any], noise: torch.Tensor | None = None) -> torch.Tensor:
+        """Integrate the flow from ``noise`` (t = 0) to a chunk (t = 1) in ``flow_steps`` Euler steps; clipped to [-1, 1]."""
+        context = self.tokens(obs)
+        b = len(context)
+        x = torch.randn(b, *self.noise_shape) if noise is None else torch.as_tensor(noise, dtype=torch.float32).clone()
+        if x.shape != (b, *self.noise_shape):
+            raise MidasError(f"Noise has shape {tuple(x.shape)}: expected {(b, *self.noise_shape)}.")
+        steps = self.config.flow_steps
+        for i in range(steps):
+            t = torch.full((b,), i / steps)
+            x = x + self.velocity(x, t, context) / steps
+        return x.clamp(-1.0, 1.0)
+
+    # -- persistence ----------------------------------------------------------------------------------------------------
+    def save(self, folder: str | Path) -> None:
+        """``model.safetensors`` (weights and the cached instruction embeddings) + ``config.json``."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        texts = sorted(self.encoder.cache)
+        tensors = {k: v.detach().contiguous() for k, v in self.state_dict().items()}
+        if texts:
+            tensors["instruction_embeddings"] = torch.stack([self.encoder.cache[t] for t in texts])
+        tmp = folder / ".model.safetensors.tmp"
+        save_file(tensors, str(tmp))
+        tmp.replace(folder / "model.safetensors")
+        atomic_write_json(folder / "config.json", {"type": POLICY_TYPE, "format_version": FORMAT_VERSION,
+                                                   "config": dataclasses.asdict(self.config), "instructions": texts})
+
+    @classmethod
+    def load(cls, folder: str | Path, expect_chunk_size: int | None = None,
+             expect_action_dim: int | None = None) -> GeneralistPolicy:
+        """Load a checkpoint, refusing a corrupt one or one whose chunk length or action size differ from the expected."""
+        folder = Path(folder)
+        try:
+            meta = json.loads((folder / "config.json").read_text())
+        except FileNotFoundError:
+            raise MidasError(f"No config.json in {str(folder)!r}: expected a generalist checkpoint folder.") from None
+        except json.JSONDecodeError as error:
+            raise MidasError(f"{str(folder / 'config.json')!r} is not valid JSON ({error.msg}).") from None
+        if meta.get("type") != POLICY_TYPE or meta.get("format_version") != FORMAT_VERSION:
+            raise MidasError(f"{str(folder)!r} holds a {meta.get('type')!r} checkpoint of format {meta.get('format_version')!r}:"
+                             f" expected {POLICY_TYPE!r} format {FORMAT_VERSION}.")
+        try:
+            config = GeneralistConfig(**meta["config"])
+        except TypeError as error:
+            raise MidasError(f"{str(folder / 'config.json')!r} has an unexpected config ({error}).") from None
+        for name, expected in (("chunk_size", expect_chunk_size), ("action_dim", expect_action_dim)):
+            if expected is not None and getattr(config, name) != expected:
+                raise MidasError(f"Checkpoint {str(folder)!r} has {name} {getattr(config, name)}: expected {expected}.")
+        try:
+            tensors = load_file(str(folder / "model.safetensors"))
+        except (OSError, RuntimeError, SafetensorError) as error:
+            raise MidasError(f"Cannot read {str(folder / 'model.safetensors')!r} ({error}): expected safetensors weights.") from None
+        table = tensors.pop("instruction_embeddings", None)
+        texts = meta.get("instructions", [])
+        cache = dict(zip(texts, table)) if table is not None and len(table) == len(texts) else {}
+        policy = cls(config, InstructionEncoder(cache))
+        expected_shapes = {k: tuple(v.shape) for k, v in policy.state_dict().items()}
+        found_shapes = {k: tuple(v.shape) for k, v in tensors.items()}
+        if expected_shapes != found_shapes:
+            wrong = sorted(set(expected_shapes.items()) ^ set(found_shapes.items()))[:3]
+            raise MidasError(f"Weights in {str(folder)!r} do not match its config (first differences: {wrong}):"
+                             " expected the tensors the config describes.")
+        policy.load_state_dict(tensors)
+        return policy
