@@ -76,9 +76,9 @@ def cmd_demos(args: argparse.Namespace) -> int:
     if args.num <= 0:
         raise MidasError(f"--num is {args.num}: expected a positive number of demonstrations.")
     out = Path(args.out)
-    if out.exists() and not args.overwrite:
+    if out.exists() and not args.overwrite:  # fail before collecting; write_episodes checks again when it writes
         raise MidasError(f"Output folder {str(out)!r} already exists: expected a new path (or pass --overwrite).")
-    ensure_writable_dir(out.parent if out.parent != Path("") else Path("."))
+    ensure_writable_dir(out.parent)
     reset = parse_reset(args.reset, task.name)
     env = ChunkedMetaWorldEnv(task.name, reset, EnvConfig(max_episode_steps=args.max_steps), seed=args.seed)
     start = time.time()

@@ -86,8 +86,7 @@ def validate_episode(episode: Episode, where: str = "episode") -> None:
 
 # -- writing ------------------------------------------------------------------------------------------------------------
 def _list_column(values: np.ndarray, dtype: pa.DataType) -> pa.Array:
-    rows, width = values.shape
-    return pa.FixedSizeListArray.from_arrays(pa.array(values.reshape(-1), type=dtype), width)
+    return pa.FixedSizeListArray.from_arrays(pa.array(values.reshape(-1), type=dtype), values.shape[1])
 
 
 def _feature_stats(values: np.ndarray) -> dict[str, list[float]]:

@@ -74,7 +74,6 @@ class ChunkedMetaWorldEnv:
         self._done = True
         self.last_config: np.ndarray | None = None
         self._reference_drift: np.ndarray | None = None
-        self._pending_config: np.ndarray | None = None
 
     # -- properties -------------------------------------------------------------------------------------------------
     @property
@@ -141,30 +140,22 @@ class ChunkedMetaWorldEnv:
         toppling objects drift differently and are rejected.
         """
         drift = self._settling_drift()
-        if not np.all(np.isfinite(drift)):
-            return False
-        if self._reference_drift is None:
-            self._reference_drift = self._canonical_drift()
-        return bool(np.max(np.abs(drift - self._reference_drift)) < SETTLE_TOLERANCE_M)
+        return bool(np.all(np.isfinite(drift)) and np.max(np.abs(drift - self._reference_drift)) < SETTLE_TOLERANCE_M)
 
-    def _canonical_drift(self) -> np.ndarray:
-        raw = self.raw
-        raw._freeze_rand_vec = True
-        raw._last_rand_vec = np.asarray(task_variation(self.task.name, 0), dtype=np.float64)
-        raw.reset()
-        drift = self._settling_drift()
-        raw._last_rand_vec = self._pending_config
-        raw.reset()
-        return drift
+    def _raw_reset_to(self, config: np.ndarray) -> np.ndarray:
+        """Reset the raw env with ``config`` frozen as its configuration; may raise _InvalidConfiguration."""
+        self.raw._freeze_rand_vec = True
+        self.raw._last_rand_vec = config.copy()
+        state, _ = self.raw.reset()
+        return state
 
     def _try_configuration(self, config: np.ndarray) -> np.ndarray | None:
         """Reset the raw env to ``config``; return the observation, or None if the scene is invalid."""
-        raw = self.raw
-        raw._freeze_rand_vec = True
-        raw._last_rand_vec = config.copy()
-        self._pending_config = config.copy()
+        if self._reference_drift is None:  # measured once, before the first configuration is applied
+            self._raw_reset_to(np.asarray(task_variation(self.task.name, 0), dtype=np.float64))
+            self._reference_drift = self._settling_drift()
         try:
-            state, _ = raw.reset()
+            state = self._raw_reset_to(config)
         except _InvalidConfiguration:
             return None
         if not np.all(np.isfinite(state)) or not self._scene_settles():
