@@ -107,6 +107,86 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- midas pretrain -----------------------------------------------------------------------------------------------------
+def _override(config, **values):
+    import dataclasses
+
+    return dataclasses.replace(config, **{k: v for k, v in values.items() if v is not None})
+
+
+def cmd_pretrain(args: argparse.Namespace) -> int:
+    from midas.config import get_preset
+    from midas.envs.tasks import resolve_tasks
+    from midas.io import ensure_writable_dir
+    from midas.policies.generalist.model import GeneralistConfig
+    from midas.policies.generalist.pretrain import HELD_OUT, pretrain
+
+    preset = get_preset(args.preset).pretrain
+    tasks = resolve_tasks(args.tasks or preset.tasks)
+    split = args.tasks or preset.tasks
+    zero_shot = resolve_tasks(args.zero_shot_tasks) if args.zero_shot_tasks else (
+        resolve_tasks(HELD_OUT[split]) if split in HELD_OUT else [])
+    train = _override(preset.train, steps=args.steps, batch_size=args.batch_size)
+    config = _override(preset, demos_per_task=args.demos_per_task, eval_episodes=args.eval_episodes, train=train)
+    if config.demos_per_task <= 0 or config.eval_episodes <= 0:
+        raise MidasError("--demos-per-task and --eval-episodes must be positive: expected integers >= 1.")
+    ensure_writable_dir(Path(args.out))
+    command = "midas " + " ".join(sys.argv[1:]) if args.command_line is None else args.command_line
+    report = pretrain(args.out, tasks, config, GeneralistConfig(), seed=args.seed, zero_shot_tasks=zero_shot,
+                      command=command, quiet=args.quiet)
+    print(Path(args.out, "report.md").read_text())
+    print(f"policy: {Path(args.out, 'policy')}  ({report['checkpoint_bytes'] / 1e6:.1f} MB)")
+    return 0
+
+
+# -- midas bc -----------------------------------------------------------------------------------------------------------
+def cmd_bc(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from midas.config import get_preset
+    from midas.data.episodes import read_episodes
+    from midas.envs.tasks import get_task
+    from midas.io import ensure_writable_dir
+    from midas.stage1 import train_stage1
+
+    task = get_task(args.task)
+    episodes = read_episodes(args.demos)
+    wrong = sorted({ep.task for ep in episodes} - {task.name})
+    if wrong:
+        raise MidasError(f"{args.demos!r} holds demonstrations of {wrong}: expected only {task.name!r}.")
+    if args.num_demos is not None:
+        if not 1 <= args.num_demos <= len(episodes):
+            raise MidasError(f"--num-demos is {args.num_demos}: expected 1 to {len(episodes)} (the demos in {args.demos!r}).")
+        episodes = episodes[:args.num_demos]
+    stage1 = get_preset(args.preset).stage1
+    stage1 = dataclasses.replace(stage1, train=_override(stage1.train, steps=args.steps, peak_lr=args.lr))
+    out = Path(args.out)
+    ensure_writable_dir(out)
+    train_stage1(Path(args.base) if args.base else None, episodes, stage1, out, args.seed, quiet=args.quiet)
+    print(f"Stage I policy (pi_base^K, K = {len(episodes)}) written to {out / 'policy'}")
+    return 0
+
+
+# -- midas eval ---------------------------------------------------------------------------------------------------------
+def cmd_eval(args: argparse.Namespace) -> int:
+    from midas.config import EnvConfig
+    from midas.evaluation import evaluate
+    from midas.io import atomic_write_json
+    from midas.policies.loading import load_policy
+
+    policy = load_policy(args.policy)
+    env_config = EnvConfig(chunk_size=policy.chunk_size, max_episode_steps=args.max_steps)
+    result = evaluate(policy, args.task, args.episodes, args.reset, args.seed, env_config,
+                      instruction=args.instruction, num_envs=args.num_envs, quiet=args.quiet)
+    data = result.to_dict() | {"policy": args.policy or "default"}
+    if args.json:
+        atomic_write_json(Path(args.json), data)
+    lo, hi = result.ci95
+    print(f"{result.task}: success {100 * result.success_rate:.1f} % ({sum(result.successes)}/{result.episodes},"
+          f" 95 % CI {100 * lo:.1f}-{100 * hi:.1f}), mean length {result.mean_length:.1f} steps, {result.seconds:.0f} s")
+    return 0
+
+
 # -- parser -------------------------------------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -134,6 +214,50 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="replace an existing output folder (only once complete)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_demos)
+
+    p = sub.add_parser("pretrain", help="pretrain the embedded generalist on scripted demos of many tasks (resumable)",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--tasks", default=None, help="split or comma-separated tasks (default: the preset's, ML45-train)")
+    p.add_argument("--demos-per-task", type=int, default=None, help="scripted demos per task (default: preset's, 50)")
+    p.add_argument("--out", required=True, help="run folder; running again on it resumes")
+    p.add_argument("--zero-shot-tasks", default=None,
+                   help="held-out tasks evaluated zero-shot (default: the split's test half, e.g. ML45-test)")
+    p.add_argument("--steps", type=int, default=None, help="training steps (default: preset's)")
+    p.add_argument("--batch-size", type=int, default=None, help="batch size (default: preset's)")
+    p.add_argument("--eval-episodes", type=int, default=None, help="evaluation episodes per task (default: preset's, 50)")
+    p.add_argument("--preset", default="cpu", help="hyper-parameter preset: paper or cpu")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--command-line", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=cmd_pretrain)
+
+    p = sub.add_parser("bc", help="Stage I: LoRA behaviour cloning of the generalist on K demonstrations (resumable)",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--task", required=True, help="Meta-World task the demonstrations show")
+    p.add_argument("--demos", required=True, help="demonstration dataset (from midas demos)")
+    p.add_argument("--num-demos", type=int, default=None, help="K: use only the first K demonstrations (default: all)")
+    p.add_argument("--out", required=True, help="run folder (OUT/policy is pi_base^K); running again on it resumes")
+    p.add_argument("--base", default=None, help="base generalist checkpoint (default: the shipped one)")
+    p.add_argument("--preset", default="cpu", help="hyper-parameter preset: paper or cpu")
+    p.add_argument("--steps", type=int, default=None, help="override the preset's training steps")
+    p.add_argument("--lr", type=float, default=None, help="override the preset's peak learning rate")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_bc)
+
+    p = sub.add_parser("eval", help="evaluate a policy: success rate with a 95 %% CI, mean episode length, JSON",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--policy", default=None, help="policy folder (generalist or Stage I); default: the shipped generalist")
+    p.add_argument("--task", required=True, help="Meta-World task name")
+    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--reset", default="full", help="full, fixed[:V] or near:R[:V]")
+    p.add_argument("--seed", type=int, default=0, help="seed of the evaluation resets and flow noise")
+    p.add_argument("--instruction", default=None, help="override the task's instruction (language tests)")
+    p.add_argument("--max-steps", type=int, default=500, help="primitive-step limit of an episode")
+    p.add_argument("--num-envs", type=int, default=10, help="environment copies run in lockstep")
+    p.add_argument("--json", default=None, help="write the results here as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("inspect", help="validate a demonstration/rollout dataset and summarise it",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)

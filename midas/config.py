@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import typing
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -47,12 +48,87 @@ class ReplayConfig:
 
 
 @dataclass(frozen=True)
+class FlowTrainConfig:
+    """One flow-matching training run: pretraining the generalist, or Stage I behaviour cloning."""
+
+    steps: int = 16_000
+    """Gradient steps (Stage I table: training steps 16,000)."""
+    batch_size: int = 32
+    """Observations per batch (Stage I table: 32)."""
+    peak_lr: float = 2.5e-5
+    """Learning rate after warmup (Stage I table: 2.5e-5)."""
+    min_lr: float = 2.5e-6
+    """Floor of the cosine decay (Stage I table: 2.5e-6)."""
+    warmup_steps: int = 50
+    """Linear warmup from 0 to peak_lr (Stage I table: 50)."""
+    decay_steps: int = 100_000
+    """Length of the cosine from peak_lr to min_lr; training may stop before it ends (appendix "BC Implementation":
+    decay over 100,000 steps, stopped at 16,000)."""
+    betas: tuple[float, float] = (0.9, 0.95)
+    """AdamW betas (Stage I table: 0.9, 0.95)."""
+    weight_decay: float = 1e-10
+    """AdamW weight decay (appendix "BC Implementation": 1e-10)."""
+    grad_clip: float = 1.0
+    """Global gradient-norm clip (Stage I table: 1.0)."""
+    flow_samples: int = 1
+    """(noise, t) draws per observation sharing one backbone pass; 1 is the plain flow-matching loss."""
+    ema_decay: float = 0.0
+    """Decay of an exponential moving average of the weights that becomes the output; 0 turns it off."""
+    log_every: int = 100
+    """Steps per line of metrics.jsonl."""
+    checkpoint_every: int = 1_000
+    """Steps between resumable checkpoints."""
+
+
+def pretrain_flow_config() -> FlowTrainConfig:
+    """Pretraining of the embedded generalist (not in the paper, which starts from pi0.5's released weights).
+
+    Sized so that pretraining on the 45 ML45 training tasks takes about an hour on 2 CPU cores (measured: see
+    ``results/generalist/``); EMA weights and 4 flow samples per observation are common practice for flow/diffusion
+    policies and cost ~15 % per step here.
+    """
+    return FlowTrainConfig(steps=12_000, batch_size=256, peak_lr=3e-4, min_lr=3e-5, warmup_steps=500,
+                           decay_steps=11_500, betas=(0.9, 0.95), weight_decay=1e-4, grad_clip=1.0, flow_samples=4,
+                           ema_decay=0.999, log_every=100, checkpoint_every=1_000)
+
+
+@dataclass(frozen=True)
+class PretrainConfig:
+    """``midas pretrain``: scripted demonstrations at full randomization, multi-task flow matching, per-task evaluation."""
+
+    tasks: str = "ML45-train"
+    """Split name or comma-separated task list to pretrain on (default: the 45 ML45 training tasks)."""
+    demos_per_task: int = 50
+    """Successful scripted demonstrations per task, full randomization."""
+    paraphrases: bool = True
+    """Train on each task's instruction and its two paraphrases, drawn per sample (language robustness)."""
+    eval_episodes: int = 50
+    """Evaluation episodes per task after training (the issue's protocol: 50, full randomization)."""
+    train: FlowTrainConfig = field(default_factory=pretrain_flow_config)
+
+
+@dataclass(frozen=True)
+class StageIConfig:
+    """Stage I: LoRA behaviour cloning of the generalist on K demonstrations (appendix "BC Implementation")."""
+
+    lora_rank: int = 32
+    """LoRA rank on the backbone's attention and feed-forward layers (Stage I table: 32)."""
+    lora_alpha: int = 32
+    """LoRA scaling alpha (Stage I table: 32)."""
+    lora_dropout: float = 0.0
+    """Not stated in the paper; 0 (OpenPI's LoRA default)."""
+    train: FlowTrainConfig = field(default_factory=FlowTrainConfig)
+
+
+@dataclass(frozen=True)
 class Config:
     """Everything a midas run is configured by; saved as JSON in every run folder."""
 
     preset: str = "paper"
     env: EnvConfig = field(default_factory=EnvConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
+    pretrain: PretrainConfig = field(default_factory=PretrainConfig)
+    stage1: StageIConfig = field(default_factory=StageIConfig)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -63,21 +139,27 @@ class Config:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Config:
         """Rebuild a config from :meth:`to_dict` output; unknown keys are an error, missing ones take defaults."""
-        sections = {f.name: f.type for f in dataclasses.fields(cls)}
-        kwargs: dict[str, Any] = {}
-        for key, value in data.items():
-            if key not in sections:
-                raise MidasError(f"Unknown config section {key!r}: expected one of {sorted(sections)}.")
-            if key == "preset":
-                kwargs[key] = value
-                continue
-            section_cls = {"env": EnvConfig, "replay": ReplayConfig}[key]
-            known = {f.name for f in dataclasses.fields(section_cls)}
-            unknown = set(value) - known
-            if unknown:
-                raise MidasError(f"Unknown field(s) {sorted(unknown)} in config section {key!r}: expected {sorted(known)}.")
-            kwargs[key] = section_cls(**value)
-        return cls(**kwargs)
+        return _build(cls, data, "config")
+
+
+def _build(cls: type, data: Any, where: str) -> Any:
+    if not isinstance(data, dict):
+        raise MidasError(f"Config section {where!r} is {type(data).__name__}: expected a JSON object.")
+    hints = typing.get_type_hints(cls)
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(data) - known
+    if unknown:
+        raise MidasError(f"Unknown field(s) {sorted(unknown)} in config section {where!r}: expected {sorted(known)}.")
+    kwargs: dict[str, Any] = {}
+    for key, value in data.items():
+        kind = hints[key]
+        if dataclasses.is_dataclass(kind):
+            kwargs[key] = _build(kind, value, f"{where}.{key}")
+        elif typing.get_origin(kind) is tuple:
+            kwargs[key] = tuple(value)
+        else:
+            kwargs[key] = value
+    return cls(**kwargs)
 
 
 def paper_preset() -> Config:
@@ -86,8 +168,18 @@ def paper_preset() -> Config:
 
 
 def cpu_preset() -> Config:
-    """The paper preset sized for 2 CPU cores. The chunked MDP and the buffers need no change on a CPU."""
-    return dataclasses.replace(paper_preset(), preset="cpu")
+    """The paper preset sized for 2 CPU cores; every override says what measurement justified it.
+
+    The chunked MDP and the buffers need no change on a CPU.
+    Stage I: see ``CPU_STAGE1_TRAIN`` below.
+    """
+    paper = paper_preset()
+    return dataclasses.replace(paper, preset="cpu", stage1=dataclasses.replace(paper.stage1, train=CPU_STAGE1_TRAIN))
+
+
+# Stage I on 2 cores. Placeholder until measured; replaced with the measured choice in results/stage1/.
+CPU_STAGE1_TRAIN = FlowTrainConfig(steps=2_000, batch_size=32, peak_lr=1e-4, min_lr=1e-5, warmup_steps=50,
+                                   decay_steps=2_000)
 
 
 PRESETS = {"paper": paper_preset, "cpu": cpu_preset}

@@ -7,7 +7,7 @@ from midas.errors import MidasError
 from midas.policies import BasePolicy, GeneralistConfig, GeneralistPolicy
 from midas.policies.language import InstructionEncoder
 
-SMALL = GeneralistConfig(width=32, backbone_layers=2, head_layers=1, heads=2, ffn_width=64)
+SMALL = GeneralistConfig(width=32, backbone_layers=2, heads=2, ffn_width=64, head_width=64, head_layers=1)
 
 
 @pytest.fixture(scope="module")
@@ -44,8 +44,8 @@ def test_flow_matching_loss_falls_on_a_tiny_batch(encoder):
     batch = {"obs": observation(), "chunk": torch.rand(4, 10, 4) * 2 - 1}
     optimizer = torch.optim.Adam(policy.parameters(), lr=3e-3)
     losses = []
-    for _ in range(150):
-        loss = policy.loss(batch)
+    for _ in range(300):
+        loss = policy.loss(batch, flow_samples=16)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()

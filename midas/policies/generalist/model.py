@@ -3,8 +3,9 @@
 Built like a VLA at a size for 2 CPU cores. The backbone reads one token for the instruction (a cached MiniLM sentence
 embedding) and one token per part of the 39-d Meta-World state (hand, object 1, object 2 at t and at t-1, goal); its
 mean-pooled output tokens are the embedding Stage II learns on. The head denoises a chunk [C, A] with rectified flow:
-action tokens (noisy action + flow time) attend to themselves and cross-attend to the backbone tokens; sampling
-integrates the velocity field with Euler steps from a given initial noise.
+a residual MLP reads the noisy chunk, the flow time and a projection of all backbone tokens (computed once per
+observation, so the 10 Euler steps of sampling cost only the MLP); sampling integrates the velocity field from a given
+initial noise. A cross-attention head over the tokens was measured first: 32 ms per chunk against the MLP's few ms.
 """
 
 from __future__ import annotations
@@ -44,12 +45,17 @@ class GeneralistConfig:
     action_dim: int = 4
     """A: Meta-World's dx, dy, dz, gripper."""
     width: int = 128
-    """Token width of backbone and head."""
+    """Token width of the backbone (and the embedding size D that Stage II sees)."""
     backbone_layers: int = 4
-    head_layers: int = 3
     heads: int = 4
-    """Attention heads per layer."""
+    """Attention heads per backbone layer."""
     ffn_width: int = 256
+    head_width: int = 256
+    """Hidden width of the flow-matching head's residual MLP."""
+    head_layers: int = 3
+    """Residual blocks in the head."""
+    time_features: int = 64
+    """Sinusoidal features of the flow time."""
     flow_steps: int = 10
     """Euler steps when sampling (pi0-style 10-step integration)."""
 
@@ -72,30 +78,40 @@ class Attention(nn.Module):
 
 
 class Block(nn.Module):
-    """Pre-norm transformer block; with ``cross`` it also attends to a context (the backbone tokens)."""
+    """Pre-norm transformer block."""
 
-    def __init__(self, width: int, heads: int, ffn_width: int, cross: bool = False):
+    def __init__(self, width: int, heads: int, ffn_width: int):
         super().__init__()
         self.norm_1 = nn.LayerNorm(width)
         self.attn = Attention(width, heads)
-        self.cross = Attention(width, heads) if cross else None
-        self.norm_cross = nn.LayerNorm(width) if cross else None
         self.norm_2 = nn.LayerNorm(width)
         self.ffn_in = nn.Linear(width, ffn_width)
         self.ffn_out = nn.Linear(ffn_width, width)
 
-    def forward(self, x: torch.Tensor, context: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = x + self.attn(self.norm_1(x))
-        if self.cross is not None:
-            x = x + self.cross(self.norm_cross(x), context)
         return x + self.ffn_out(F.gelu(self.ffn_in(self.norm_2(x))))
 
 
-def flow_time_features(t: torch.Tensor, width: int) -> torch.Tensor:
-    """Sinusoidal features of the flow time t in [0, 1]: ``[B] -> [B, width]``."""
+class ResidualMLPBlock(nn.Module):
+    def __init__(self, width: int):
+        super().__init__()
+        self.norm = nn.LayerNorm(width)
+        self.fc_1 = nn.Linear(width, width)
+        self.fc_2 = nn.Linear(width, width)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x + self.fc_2(F.gelu(self.fc_1(self.norm(x))))
+
+
+def flow_time_frequencies(width: int) -> torch.Tensor:
     half = width // 2
-    freqs = torch.exp(-math.log(1000.0) * torch.arange(half, dtype=torch.float32) / half)
-    angles = 1000.0 * t[:, None] * freqs[None]
+    return 1000.0 * torch.exp(-math.log(1000.0) * torch.arange(half, dtype=torch.float32) / half)
+
+
+def flow_time_features(t: torch.Tensor, frequencies: torch.Tensor) -> torch.Tensor:
+    """Sinusoidal features of the flow time t in [0, 1]: ``[B] -> [B, 2 len(frequencies)]``."""
+    angles = t[:, None] * frequencies[None]
     return torch.cat([angles.sin(), angles.cos()], dim=-1)
 
 
@@ -115,18 +131,19 @@ class GeneralistPolicy(nn.Module):
         self.token_type = nn.Parameter(torch.zeros(1 + len(STATE_TOKENS), w))
         self.backbone = nn.ModuleList(Block(w, config.heads, config.ffn_width) for _ in range(config.backbone_layers))
         self.backbone_norm = nn.LayerNorm(w)
-        # Action head: noisy action tokens + flow time, self-attention over the chunk, cross-attention to the backbone.
-        self.action_in = nn.Linear(config.action_dim, w)
-        self.time_in = nn.Linear(w, w)
-        self.action_pos = nn.Parameter(torch.zeros(config.chunk_size, w))
-        self.head = nn.ModuleList(Block(w, config.heads, config.ffn_width, cross=True) for _ in range(config.head_layers))
-        self.head_norm = nn.LayerNorm(w)
-        self.velocity_out = nn.Linear(w, config.action_dim)
+        # Action head: h = context(tokens) + action_in(noisy chunk) + time_in(t), residual MLP, velocity of the chunk.
+        hw, chunk_values = config.head_width, config.chunk_size * config.action_dim
+        self.context_in = nn.Linear((1 + len(STATE_TOKENS)) * w, hw)
+        self.action_in = nn.Linear(chunk_values, hw)
+        self.time_in = nn.Linear(config.time_features, hw)
+        self.head = nn.ModuleList(ResidualMLPBlock(hw) for _ in range(config.head_layers))
+        self.head_norm = nn.LayerNorm(hw)
+        self.velocity_out = nn.Linear(hw, chunk_values)
+        self.register_buffer("time_frequencies", flow_time_frequencies(config.time_features), persistent=False)
         # State normalisation, set from the pretraining data (saved with the weights).
         self.register_buffer("state_mean", torch.zeros(config.state_dim))
         self.register_buffer("state_std", torch.ones(config.state_dim))
         nn.init.normal_(self.token_type, std=0.02)
-        nn.init.normal_(self.action_pos, std=0.02)
 
     # -- protocol -----------------------------------------------------------------------------------------------------
     @property
@@ -138,11 +155,11 @@ class GeneralistPolicy(nn.Module):
                 for name in ("attn.q_proj", "attn.k_proj", "attn.v_proj", "attn.out_proj", "ffn_in", "ffn_out")]
 
     def head_modules(self) -> list[str]:
-        return ["action_in", "time_in", "action_pos", "head", "head_norm", "velocity_out"]
+        return ["context_in", "action_in", "time_in", "head", "head_norm", "velocity_out"]
 
     def set_state_normalization(self, mean: torch.Tensor, std: torch.Tensor) -> None:
         self.state_mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
-        self.state_std.copy_(torch.as_tensor(std, dtype=torch.float32).clamp_min(1e-3))
+        self.state_std.copy_(torch.as_tensor(std, dtype=torch.float32).clamp_min(1e-2))
 
     def _check_obs(self, obs: dict[str, Any]) -> torch.Tensor:
         state = torch.as_tensor(obs["state"], dtype=torch.float32)
@@ -166,19 +183,30 @@ class GeneralistPolicy(nn.Module):
     def embed(self, obs: dict[str, Any]) -> torch.Tensor:
         return self.tokens(obs).mean(dim=1)
 
-    def velocity(self, x: torch.Tensor, t: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
-        """The flow's velocity at noisy chunk ``x`` [B, C, A] and time ``t`` [B], given backbone tokens."""
-        h = self.action_in(x) + self.action_pos + self.time_in(flow_time_features(t, self.config.width))[:, None]
-        for block in self.head:
-            h = block(h, context)
-        return self.velocity_out(self.head_norm(h))
+    def head_context(self, tokens: torch.Tensor) -> torch.Tensor:
+        """The head's view of the backbone tokens ``[B, N, W] -> [B, head_width]``, computed once per observation."""
+        return self.context_in(tokens.flatten(1))
 
-    def loss(self, batch: dict[str, Any]) -> torch.Tensor:
-        """Rectified-flow loss: x_t = (1 - t) noise + t chunk, regress the velocity chunk - noise at t ~ U[0, 1]."""
+    def velocity(self, x: torch.Tensor, t: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+        """The flow's velocity at noisy chunk ``x`` [B, C, A] and time ``t`` [B], given :meth:`head_context`."""
+        h = context + self.action_in(x.flatten(1)) + self.time_in(flow_time_features(t, self.time_frequencies))
+        for block in self.head:
+            h = block(h)
+        return self.velocity_out(self.head_norm(h)).view(x.shape)
+
+    def loss(self, batch: dict[str, Any], flow_samples: int = 1) -> torch.Tensor:
+        """Rectified-flow loss: x_t = (1 - t) noise + t chunk, regress the velocity chunk - noise at t ~ U[0, 1].
+
+        ``flow_samples`` (noise, t) pairs per observation share one backbone pass: the head is the cheap part, so
+        several flow samples per observation give more signal per backbone gradient.
+        """
         chunk = torch.as_tensor(batch["chunk"], dtype=torch.float32)
-        if chunk.shape[1:] != self.noise_shape:
+        if chunk.ndim != 3 or chunk.shape[1:] != self.noise_shape:
             raise MidasError(f"Action chunks have shape {tuple(chunk.shape)}: expected [B, {self.chunk_size}, {self.action_dim}].")
-        context = self.tokens(batch["obs"])
+        context = self.head_context(self.tokens(batch["obs"]))
+        if flow_samples > 1:
+            context = context.repeat_interleave(flow_samples, dim=0)
+            chunk = chunk.repeat_interleave(flow_samples, dim=0)
         noise = torch.randn_like(chunk)
         t = torch.rand(len(chunk))
         x_t = (1 - t[:, None, None]) * noise + t[:, None, None] * chunk
@@ -187,7 +215,7 @@ class GeneralistPolicy(nn.Module):
     @torch.no_grad()
     def sample(self, obs: dict[str, Any], noise: torch.Tensor | None = None) -> torch.Tensor:
         """Integrate the flow from ``noise`` (t = 0) to a chunk (t = 1) in ``flow_steps`` Euler steps; clipped to [-1, 1]."""
-        context = self.tokens(obs)
+        context = self.head_context(self.tokens(obs))
         b = len(context)
         x = torch.randn(b, *self.noise_shape) if noise is None else torch.as_tensor(noise, dtype=torch.float32).clone()
         if x.shape != (b, *self.noise_shape):

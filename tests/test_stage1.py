@@ -1,0 +1,78 @@
+import json
+
+import pytest
+import torch
+
+from midas.config import FlowTrainConfig, StageIConfig
+from midas.errors import MidasError
+from midas.policies import GeneralistPolicy
+from midas.policies.loading import load_policy
+from midas.stage1 import add_lora, load_stage1, train_stage1
+
+TINY = StageIConfig(lora_rank=4, lora_alpha=4, train=FlowTrainConfig(steps=30, batch_size=8, peak_lr=1e-3, min_lr=1e-4,
+                                                                     warmup_steps=5, decay_steps=30, checkpoint_every=10))
+
+
+def obs_of(episode, n=6):
+    return {"state": torch.from_numpy(episode.states[:n]), "instruction": [episode.instruction] * n}
+
+
+def test_lora_targets_the_backbone_and_leaves_base_weights_frozen(tiny_base):
+    policy = add_lora(GeneralistPolicy.load(tiny_base), TINY)
+    trainable = {n for n, p in policy.named_parameters() if p.requires_grad}
+    assert trainable and all("lora_" in n or n.split(".")[0] in policy.head_modules() for n in trainable)
+    assert any(n.startswith("backbone.0.attn.q_proj.lora_A") for n in trainable)
+    assert any(n.startswith("backbone.1.ffn_out.lora_B") for n in trainable)
+    assert any(n.startswith("velocity_out") for n in trainable)
+    assert not any(n.startswith(("language_proj", "state_proj", "token_type")) for n in trainable)
+
+
+def test_stage1_trains_only_adapters_and_head(tiny_base, door_unlock_demo, tmp_path):
+    base = GeneralistPolicy.load(tiny_base)
+    base_weights = {k: v.clone() for k, v in base.state_dict().items()}
+    policy = train_stage1(tiny_base, [door_unlock_demo], TINY, tmp_path / "bc", seed=0, quiet=True)
+    after = {k.replace(".base_layer", ""): v for k, v in policy.state_dict().items() if "lora_" not in k}
+    head = tuple(policy.head_modules())
+    for name, before in base_weights.items():
+        if name.startswith(head):
+            continue
+        torch.testing.assert_close(after[name], before, rtol=0, atol=0, msg=f"{name} changed")
+    assert any(not torch.equal(after[n], base_weights[n]) for n in base_weights if n.startswith("velocity_out"))
+    lora_b = [v for k, v in policy.state_dict().items() if "lora_B" in k]
+    assert lora_b and any(v.abs().sum() > 0 for v in lora_b)  # B starts at zero; training moved it
+    # the base checkpoint on disk is untouched
+    torch.testing.assert_close(GeneralistPolicy.load(tiny_base).state_dict()["backbone.0.ffn_in.weight"],
+                               base_weights["backbone.0.ffn_in.weight"], rtol=0, atol=0)
+
+
+def test_stage1_save_load_gives_identical_actions(tiny_base, door_unlock_demo, tmp_path):
+    policy = train_stage1(tiny_base, [door_unlock_demo], TINY, tmp_path / "bc", seed=0, quiet=True)
+    obs, noise = obs_of(door_unlock_demo), torch.randn(6, 10, 4)
+    expected = policy.sample(obs, noise)
+    loaded = load_policy(tmp_path / "bc")  # a run folder resolves to its policy/
+    torch.testing.assert_close(loaded.sample(obs, noise), expected, rtol=0, atol=0)
+    meta = json.loads((tmp_path / "bc/policy/config.json").read_text())
+    assert meta["type"] == "midas-stage1" and meta["demonstrations"] == 1 and meta["steps"] == 30
+
+
+def test_stage1_resume_reaches_the_same_weights(tiny_base, door_unlock_demo, tmp_path):
+    import dataclasses
+
+    full = train_stage1(tiny_base, [door_unlock_demo], TINY, tmp_path / "full", seed=3, quiet=True)
+    short = dataclasses.replace(TINY, train=dataclasses.replace(TINY.train, steps=10))
+    train_stage1(tiny_base, [door_unlock_demo], short, tmp_path / "split", seed=3, quiet=True)  # "interrupted" at 10
+    resumed = train_stage1(tiny_base, [door_unlock_demo], TINY, tmp_path / "split", seed=3, quiet=True)
+    for (name, a), b in zip(full.state_dict().items(), resumed.state_dict().values()):
+        torch.testing.assert_close(b, a, rtol=0, atol=0, msg=name)
+    steps = [json.loads(line)["step"] for line in (tmp_path / "split/train/metrics.jsonl").read_text().splitlines()]
+    assert steps == sorted(set(steps))  # no duplicated log lines after the resume
+
+
+def test_stage1_refuses_another_base(tiny_base, door_unlock_demo, tmp_path):
+    train_stage1(tiny_base, [door_unlock_demo], TINY, tmp_path / "bc", seed=0, quiet=True)
+    other = GeneralistPolicy.load(tiny_base)
+    with torch.no_grad():
+        other.velocity_out.bias.add_(1.0)
+    other.save(tmp_path / "other")
+    with pytest.raises(MidasError, match="not the one"):
+        load_stage1(tmp_path / "bc/policy", base_override=tmp_path / "other")
