@@ -147,7 +147,7 @@ def cmd_bc(args: argparse.Namespace) -> int:
     from midas.data.episodes import read_episodes
     from midas.envs.tasks import get_task
     from midas.io import ensure_writable_dir
-    from midas.stage1 import train_stage1
+    from midas.stage1 import train_from_scratch, train_stage1
 
     task = get_task(args.task)
     episodes = read_episodes(args.demos)
@@ -162,8 +162,12 @@ def cmd_bc(args: argparse.Namespace) -> int:
     stage1 = dataclasses.replace(stage1, train=_override(stage1.train, steps=args.steps, peak_lr=args.lr))
     out = Path(args.out)
     ensure_writable_dir(out)
-    train_stage1(Path(args.base) if args.base else None, episodes, stage1, out, args.seed, quiet=args.quiet)
-    print(f"Stage I policy (pi_base^K, K = {len(episodes)}) written to {out / 'policy'}")
+    if args.from_scratch:
+        train_from_scratch(episodes, stage1, out, args.seed, quiet=args.quiet)
+        print(f"From-scratch policy (K = {len(episodes)}) written to {out / 'policy'}")
+    else:
+        train_stage1(Path(args.base) if args.base else None, episodes, stage1, out, args.seed, quiet=args.quiet)
+        print(f"Stage I policy (pi_base^K, K = {len(episodes)}) written to {out / 'policy'}")
     return 0
 
 
@@ -241,6 +245,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", default="cpu", help="hyper-parameter preset: paper or cpu")
     p.add_argument("--steps", type=int, default=None, help="override the preset's training steps")
     p.add_argument("--lr", type=float, default=None, help="override the preset's peak learning rate")
+    p.add_argument("--from-scratch", action="store_true",
+                   help="comparison: train the generalist's architecture from random weights instead (no LoRA, no base)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_bc)

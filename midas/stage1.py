@@ -28,7 +28,8 @@ from midas.data.episodes import Episode
 from midas.errors import MidasError
 from midas.flow_training import ChunkDataset, FlowTrainer, plot_loss
 from midas.io import atomic_directory, atomic_write_json
-from midas.policies.generalist.model import GeneralistPolicy
+from midas.policies.generalist.model import GeneralistConfig, GeneralistPolicy
+from midas.policies.language import InstructionEncoder
 
 STAGE1_TYPE = "midas-stage1"
 FORMAT_VERSION = 1
@@ -92,6 +93,29 @@ def train_stage1(base_path: Path | None, episodes: list[Episode], config: StageI
         save_file(trainable_state(policy), str(tmp / ADAPTER_FILE))
         atomic_write_json(tmp / "config.json", meta)
     plot_loss(out / "train", out / "loss.png", f"Stage I on {len(episodes)} demo(s) of {', '.join(tasks)}")
+    return policy
+
+
+def train_from_scratch(episodes: list[Episode], config: StageIConfig, out: str | Path, seed: int,
+                       model_config: GeneralistConfig | None = None, quiet: bool = False) -> GeneralistPolicy:
+    """The comparison of the issue: the generalist's architecture, randomly initialised, trained fully on ``episodes``.
+
+    Same loss, optimiser, schedule and steps as Stage I; state normalisation from the demonstrations; the instruction
+    embeddings are taken from the shipped checkpoint's cache, so no language model is loaded.
+    """
+    from midas.policies.loading import DEFAULT_GENERALIST
+
+    out = Path(out)
+    torch.manual_seed(seed)
+    cache = GeneralistPolicy.load(DEFAULT_GENERALIST).encoder.cache if DEFAULT_GENERALIST.exists() else None
+    policy = GeneralistPolicy(model_config or GeneralistConfig(), InstructionEncoder(cache))
+    data = ChunkDataset.from_episodes(episodes, policy.chunk_size)
+    policy.set_state_normalization(*map(torch.from_numpy, data.state_statistics()))
+    trainer = FlowTrainer(policy, data, config.train, out / "train", seed)
+    trainer.train(desc="from scratch", quiet=quiet)
+    trainer.use_final_weights()
+    policy.save_atomic(out / "policy")
+    plot_loss(out / "train", out / "loss.png", f"from scratch on {len(episodes)} demo(s)")
     return policy
 
 

@@ -1,3 +1,4 @@
+import json
 import subprocess
 import sys
 
@@ -56,3 +57,36 @@ def test_every_subcommand_has_help():
     for command in ([], ["envs"], ["demos"], ["inspect"]):
         result = subprocess.run([sys.executable, "-m", "midas.cli", *command, "--help"], capture_output=True, text=True)
         assert result.returncode == 0 and "usage: midas" in result.stdout
+
+
+def test_bc_and_eval_end_to_end(tmp_path, tiny_base, capsys):
+    demos = tmp_path / "demos"
+    assert main(["demos", "--task", "door-unlock", "--num", "2", "--reset", "fixed", "--out", str(demos), "--quiet"]) == 0
+    run = tmp_path / "bc"
+    assert main(["bc", "--task", "door-unlock", "--demos", str(demos), "--num-demos", "1", "--base", str(tiny_base),
+                 "--steps", "5", "--out", str(run), "--quiet"]) == 0
+    assert (run / "policy" / "adapter.safetensors").exists() and (run / "loss.png").exists()
+    result = tmp_path / "eval.json"
+    assert main(["eval", "--policy", str(run), "--task", "door-unlock", "--episodes", "2", "--reset", "fixed",
+                 "--max-steps", "20", "--json", str(result), "--quiet"]) == 0
+    data = json.loads(result.read_text())
+    assert data["episodes"] == 2 and len(data["successes"]) == 2 and data["lengths"] == [20, 20]
+    assert "door-unlock: success" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["bc", "--task", "door-lock", "--demos", "{demos}", "--out", "{tmp}/bc"], "expected only 'door-lock'"),
+    (["bc", "--task", "door-unlock", "--demos", "{demos}", "--num-demos", "3", "--out", "{tmp}/bc"], "--num-demos is 3"),
+    (["bc", "--task", "door-unlock", "--demos", "{tmp}/missing", "--out", "{tmp}/bc"], "missing"),
+    (["eval", "--policy", "{tmp}/nothing", "--task", "door-unlock"], "No policy at"),
+    (["eval", "--policy", "{base}", "--task", "door-unlok"], "Did you mean"),
+])
+def test_bc_and_eval_bad_input(tmp_path, tiny_base, capsys, argv, message):
+    demos = tmp_path / "demos"
+    assert main(["demos", "--task", "door-unlock", "--num", "1", "--reset", "fixed", "--out", str(demos), "--quiet"]) == 0
+    capsys.readouterr()
+    argv = [a.format(demos=demos, tmp=tmp_path, base=tiny_base) for a in argv]
+    assert main([*argv, "--quiet"] if argv[0] == "bc" else argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "bc").exists()

@@ -241,6 +241,13 @@ class GeneralistPolicy(nn.Module):
         atomic_write_json(folder / "config.json", {"type": POLICY_TYPE, "format_version": FORMAT_VERSION,
                                                    "config": dataclasses.asdict(self.config), "instructions": texts})
 
+    def save_atomic(self, folder: str | Path) -> None:
+        """:meth:`save` into a new folder that replaces ``folder`` only once complete."""
+        from midas.io import atomic_directory
+
+        with atomic_directory(Path(folder), overwrite=True) as tmp:
+            self.save(tmp)
+
     @classmethod
     def load(cls, folder: str | Path, expect_chunk_size: int | None = None,
              expect_action_dim: int | None = None) -> GeneralistPolicy:

@@ -88,7 +88,7 @@ def pretrain(out: str | Path, tasks: list[str], config: PretrainConfig, model_co
     policy.encoder([TASKS[t].instruction for t in TASKS])  # every known instruction ships with the checkpoint
     for t in TASKS:
         policy.encoder(list(TASKS[t].paraphrases))
-    policy.save(out / "policy")
+    policy.save_atomic(out / "policy")
     plot_loss(out / "train", out / "loss.png", f"pretraining on {len(tasks)} tasks")
 
     # 3. Per-task evaluation (each task's file is its checkpoint).

@@ -1,0 +1,140 @@
+"""Stage I success against K: the analog of the paper's "Per-task BC success" table, plus zero-shot and from-scratch rows.
+
+For every task and seed, ``midas demos`` collects 5 scripted demonstrations from the near-reset distribution; Stage I
+(``midas bc``) trains on the first K of them (so K = 1 is contained in K = 3 and 5); ``midas eval`` runs 50 episodes
+from the same distribution with an evaluation seed (1000 + seed) that no demonstration used. Every step is a CLI call,
+recorded in the results; finished steps are skipped, so an interrupted table resumes.
+
+Run:  python benchmarks/stage1_table.py --reset near:0.05 --out results/stage1 [--tasks ML45-test] [--ks 1,3,5]
+          [--seeds 0,1,2] [--episodes 50] [--workers 2] [--scratch-k 1] [--steps N] [--lr X]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from midas.envs.tasks import resolve_tasks
+
+
+def run(cmd: list[str], log: Path) -> None:
+    log.parent.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")  # two single-threaded jobs on 2 cores
+    with log.open("a") as handle:
+        handle.write("$ " + " ".join(cmd) + "\n")
+        handle.flush()
+        done = subprocess.run(cmd, stdout=handle, stderr=subprocess.STDOUT, env=env)
+    if done.returncode != 0:
+        raise RuntimeError(f"command failed ({done.returncode}): {' '.join(cmd)}; see {log}")
+
+
+def ensure_demos(args, task: str, seed: int) -> tuple[Path, list[str]]:
+    """The 5 demonstrations of (task, seed), shared by every K."""
+    demos = Path(args.runs) / task / f"demos-s{seed}"
+    cmd = ["midas", "demos", "--task", task, "--num", str(max(args.ks)), "--seed", str(seed), "--reset", args.reset,
+           "--out", str(demos), "--overwrite", "--quiet"]
+    if not (demos / "meta" / "info.json").exists():
+        run(cmd, Path(args.runs) / task / f"demos-s{seed}.log")
+    return demos, cmd
+
+
+def cell(args, task: str, k: int | None, seed: int, kind: str) -> dict:
+    """One (task, K, seed) entry; kind is 'bc', 'scratch' or 'zero-shot'."""
+    runs = Path(args.runs)
+    name = f"{task}/{kind}-k{k}-s{seed}" if k else f"{task}/{kind}-s{seed}"
+    result_file = runs / f"{name}.eval.json"
+    log = runs / f"{name}.log"
+    if result_file.exists():
+        return json.loads(result_file.read_text())
+    commands = []
+    policy_args: list[str] = []
+    if kind != "zero-shot":
+        demos, demo_cmd = ensure_demos(args, task, seed)
+        commands.append(demo_cmd)
+        out = runs / name
+        cmd = ["midas", "bc", "--task", task, "--demos", str(demos), "--num-demos", str(k), "--out", str(out),
+               "--seed", str(seed), "--preset", args.preset, "--quiet"]
+        cmd += ["--from-scratch"] if kind == "scratch" else []
+        cmd += ["--steps", str(args.steps)] if args.steps else []
+        cmd += ["--lr", str(args.lr)] if args.lr else []
+        if not (out / "policy" / "config.json").exists():
+            run(cmd, log)
+        commands.append(cmd)
+        policy_args = ["--policy", str(out)]
+    cmd = ["midas", "eval", *policy_args, "--task", task, "--episodes", str(args.episodes), "--reset", args.reset,
+           "--seed", str(1000 + seed), "--json", str(result_file), "--quiet"]
+    run(cmd, log)
+    commands.append(cmd)
+    result = json.loads(result_file.read_text())
+    result["commands"] = [" ".join(c) for c in commands]
+    result_file.write_text(json.dumps(result))
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tasks", default="ML45-test")
+    parser.add_argument("--ks", default="1,3,5")
+    parser.add_argument("--seeds", default="0,1,2")
+    parser.add_argument("--reset", required=True)
+    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--preset", default="cpu")
+    parser.add_argument("--steps", type=int, default=None)
+    parser.add_argument("--lr", type=float, default=None)
+    parser.add_argument("--scratch-k", type=int, default=1, help="K of the from-scratch rows (0: none)")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--runs", default="runs/stage1", help="run folders (not committed)")
+    parser.add_argument("--out", default="results/stage1")
+    args = parser.parse_args()
+    args.ks = [int(k) for k in args.ks.split(",")]
+    tasks, seeds = resolve_tasks(args.tasks), [int(s) for s in args.seeds.split(",")]
+    jobs = [(t, None, s, "zero-shot") for t in tasks for s in seeds[:1]]
+    jobs += [(t, k, s, "bc") for s in seeds for t in tasks for k in args.ks]
+    jobs += [(t, args.scratch_k, s, "scratch") for s in seeds for t in tasks] if args.scratch_k else []
+    started = time.time()
+    with ThreadPoolExecutor(args.workers) as pool:
+        list(pool.map(lambda pair: ensure_demos(args, *pair), [(t, s) for s in seeds for t in tasks]))
+        results = list(pool.map(lambda job: (job, cell(args, *job)), jobs))
+    write_tables(args, tasks, seeds, results, time.time() - started)
+
+
+def write_tables(args, tasks, seeds, results, seconds: float) -> None:
+    table: dict[tuple, list[float]] = {}
+    for (task, k, seed, kind), result in results:
+        table.setdefault((task, kind, k), []).append(100 * result["success_rate"])
+    columns = [("zero-shot", None, "zero-shot")] + [("bc", k, f"BC K={k}") for k in args.ks]
+    columns += [("scratch", args.scratch_k, f"scratch K={args.scratch_k}")] if args.scratch_k else []
+    fmt = lambda v: f"{np.mean(v):.1f} ± {np.std(v):.1f}" if len(v) > 1 else f"{v[0]:.1f}"  # noqa: E731
+    lines = ["# Stage I: success (%) against the number of demonstrations K", "",
+             f"`python {' '.join(sys.argv)}`", "",
+             f"{time.strftime('%Y-%m-%d')}, {platform.machine()} ({os.cpu_count()} cores), {seconds / 60:.0f} min for the"
+             f" missing cells; resets {args.reset}, {args.episodes} evaluation episodes per entry, mean ± std over seeds"
+             f" {','.join(map(str, seeds))} (zero-shot: one evaluation seed).", "",
+             "| task | " + " | ".join(c[2] for c in columns) + " |", "|---" * (len(columns) + 1) + "|"]
+    for task in tasks + ["average"]:
+        cells = []
+        for kind, k, _ in columns:
+            values = ([float(np.mean(table[(t, kind, k)])) for t in tasks] if task == "average" else table[(task, kind, k)])
+            cells.append(fmt(values) if task != "average" else f"{np.mean(values):.1f}")
+        lines.append(f"| {task} | " + " | ".join(cells) + " |")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "table.md").write_text("\n".join(lines) + "\n")
+    raw = [{"task": t, "k": k, "seed": s, "kind": kind, **{key: r[key] for key in
+            ("success_rate", "ci95", "mean_length", "episodes", "reset", "seed", "commands") if key in r}}
+           for (t, k, s, kind), r in results]
+    (out / "results.json").write_text(json.dumps(raw, indent=1))
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
