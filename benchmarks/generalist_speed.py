@@ -20,7 +20,7 @@ from midas.config import get_preset
 from midas.envs.tasks import TASKS
 from midas.policies.generalist.model import GeneralistPolicy
 from midas.policies.loading import DEFAULT_GENERALIST
-from midas.stage1 import add_lora
+from midas.algos.stage1 import add_lora
 
 
 def median_ms(fn, repeats: int) -> float:

@@ -147,7 +147,7 @@ def cmd_bc(args: argparse.Namespace) -> int:
     from midas.data.episodes import read_episodes
     from midas.envs.tasks import get_task
     from midas.io import ensure_writable_dir
-    from midas.stage1 import train_from_scratch, train_stage1
+    from midas.algos.stage1 import train_from_scratch, train_stage1
 
     task = get_task(args.task)
     episodes = read_episodes(args.demos)

@@ -27,7 +27,7 @@ def load_policy(path: str | Path | None = None):
         raise MidasError(f"{str(config)!r} is not valid JSON ({error.msg}).") from None
     if kind == POLICY_TYPE:
         return GeneralistPolicy.load(folder)
-    from midas.stage1 import STAGE1_TYPE, load_stage1
+    from midas.algos.stage1 import STAGE1_TYPE, load_stage1
 
     if kind == STAGE1_TYPE:
         return load_stage1(folder)
