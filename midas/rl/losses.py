@@ -1,0 +1,70 @@
+"""Stage II losses and PA-RL policy extraction (paper section "MiDAS", Algorithm 1, appendix "Implementation Details").
+
+Shapes: B states, K candidates per state, J critics, A' = C * A flattened chunk values.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from midas.rl.networks import CriticEnsemble, ResidualActor
+
+
+def td_target(reward: torch.Tensor, discount: torch.Tensor, terminal: torch.Tensor,
+              next_q: torch.Tensor) -> torch.Tensor:
+    """Eq. (TD): y = r + gamma^steps (1 - terminal) mean_j Qbar_j(s', a').
+
+    ``next_q`` is [J, B] (the target ensemble at the next state and the current policy's next chunk); the ensemble is
+    reduced by its mean (PARL table: "critic ensemble reduction: mean"). ``terminal`` is 1 only on success, so a
+    time-limit truncation still bootstraps; ``discount`` is gamma ** (primitive steps of the chunk).
+    """
+    return reward + discount * (1.0 - terminal) * next_q.mean(dim=0)
+
+
+def critic_loss(critics: CriticEnsemble, embedding: torch.Tensor, chunk: torch.Tensor,
+                target: torch.Tensor) -> torch.Tensor:
+    """Sum over the J critics of the mean squared TD error (each critic regresses the same target)."""
+    q = critics(embedding, chunk.flatten(1)[:, None])[..., 0]  # [J, B]
+    return F.mse_loss(q, target.detach()[None].expand_as(q), reduction="none").mean(dim=1).sum()
+
+
+def warmup_actor_loss(actor: ResidualActor, embedding: torch.Tensor, base_chunk: torch.Tensor) -> torch.Tensor:
+    """Eq. (warmup): || tanh(mu(s, a_base)) - clip(a_base, -1, 1) ||^2: the actor learns to reproduce the base chunk."""
+    target = base_chunk.flatten(1).clamp(-1.0, 1.0)
+    return F.mse_loss(actor.mean_action(embedding, base_chunk), target)
+
+
+def refine_elites(critics: CriticEnsemble, embedding: torch.Tensor, candidates: torch.Tensor, elites: int,
+                  steps: int, step_size: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """PA-RL's action optimisation: keep the top-M of the K candidates by mean ensemble Q, then ``steps`` of
+    gradient ascent on the mean Q with ``step_size``, kept inside the action box [-1, 1].
+
+    Returns (refined elites [B, M, A'], their Q before refinement [B, M], after [B, M]).
+    """
+    with torch.no_grad():
+        state = embedding.detach()
+        q = critics(state, candidates).mean(dim=0)  # [B, K]
+        top = q.topk(elites, dim=1).indices
+        actions = candidates.gather(1, top[..., None].expand(-1, -1, candidates.shape[-1])).clone()
+        q_before = q.gather(1, top)
+    for p in critics.parameters():
+        p.requires_grad_(False)
+    try:
+        for _ in range(steps):
+            actions.requires_grad_(True)
+            value = critics(state, actions).mean(dim=0).sum()
+            (grad,) = torch.autograd.grad(value, actions)
+            actions = (actions.detach() + step_size * grad).clamp(-1.0, 1.0)
+    finally:
+        for p in critics.parameters():
+            p.requires_grad_(True)
+    with torch.no_grad():
+        q_after = critics(state, actions).mean(dim=0)
+    return actions.detach(), q_before, q_after
+
+
+def distillation_loss(actor: ResidualActor, embedding: torch.Tensor, base_chunk: torch.Tensor,
+                      refined: torch.Tensor) -> torch.Tensor:
+    """PA-RL distillation: maximise the actor's likelihood of the refined elites (the policy-agnostic "BC on a*")."""
+    return -actor.log_prob(embedding, base_chunk, refined).mean() / refined.shape[-1]

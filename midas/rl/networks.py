@@ -1,0 +1,120 @@
+"""Stage II networks (paper appendix "Implementation Details / MiDaS").
+
+- ``Bottleneck``: linear -> LayerNorm -> tanh, from the frozen embedding [B, D] to the 200-d latent state.
+- ``ResidualActor``: a 3x512 ReLU MLP on [bottleneck(embedding), flattened base chunk] with mean and log-std heads; a
+  tanh-squashed diagonal Gaussian over the flattened *executed* chunk (it predicts a_exec, not an offset).
+- ``CriticEnsemble``: J Q-networks (3x512 ReLU) on [bottleneck(embedding), executed chunk]; the base chunk is not an
+  input. The J networks are one set of batched weights ([J, in, out], ``torch.baddbmm``) so that one fused Adam step
+  updates all of them (PLATFORM_NOTES: 21 ms against 41 ms for a loop of modules).
+
+The actor and the critic ensemble each own a bottleneck: the actor's is trained by the actor's losses (warmup regression,
+PA-RL distillation), the critics' by the TD loss; the target ensemble keeps a Polyak copy of the critics' bottleneck.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+ATANH_CLIP = 1 - 1e-6
+
+
+class Bottleneck(nn.Module):
+    def __init__(self, in_dim: int, out_dim: int):
+        super().__init__()
+        self.linear = nn.Linear(in_dim, out_dim)
+        self.norm = nn.LayerNorm(out_dim)
+
+    def forward(self, embedding: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.norm(self.linear(embedding)))
+
+
+def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for width in hidden:
+        layers += [nn.Linear(in_dim, width), nn.ReLU()]
+        in_dim = width
+    layers.append(nn.Linear(in_dim, out_dim))
+    return nn.Sequential(*layers)
+
+
+class ResidualActor(nn.Module):
+    """pi_res(. | s, a_base) = tanh(N(mu(s, a_base), sigma^2(s, a_base))) over the flattened executed chunk (eq. 1)."""
+
+    def __init__(self, embed_dim: int, chunk_values: int, bottleneck_dim: int = 200,
+                 hidden: tuple[int, ...] = (512, 512, 512), use_base_action: bool = True, init_std: float = 0.1):
+        super().__init__()
+        self.chunk_values, self.use_base_action = chunk_values, use_base_action
+        self.bottleneck = Bottleneck(embed_dim, bottleneck_dim)
+        self.trunk = mlp(bottleneck_dim + (chunk_values if use_base_action else 0), hidden[:-1], hidden[-1])
+        self.mean = nn.Linear(hidden[-1], chunk_values)
+        self.log_std = nn.Linear(hidden[-1], chunk_values)
+        # Start with a narrow, state-independent spread: warmup trains only the mean, so the initial std is what online
+        # exploration starts with (not in the paper; a std of 1 before tanh would bury the base chunk in noise).
+        nn.init.zeros_(self.log_std.weight)
+        nn.init.constant_(self.log_std.bias, math.log(init_std))
+
+    def distribution(self, embedding: torch.Tensor, base_chunk: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Pre-tanh mean and std, each [B, C*A]."""
+        x = self.bottleneck(embedding)
+        if self.use_base_action:
+            x = torch.cat([x, base_chunk.flatten(1)], dim=-1)
+        h = F.relu(self.trunk(x))
+        log_std = self.log_std(h).clamp(LOG_STD_MIN, LOG_STD_MAX)
+        return self.mean(h), log_std.exp()
+
+    def sample(self, embedding: torch.Tensor, base_chunk: torch.Tensor, n: int = 1,
+               generator: torch.Generator | None = None) -> torch.Tensor:
+        """``n`` executed chunks per state: [B, n, C*A] in (-1, 1)."""
+        mu, std = self.distribution(embedding, base_chunk)
+        eps = torch.randn((mu.shape[0], n, mu.shape[1]), generator=generator)
+        return torch.tanh(mu[:, None] + std[:, None] * eps)
+
+    def mean_action(self, embedding: torch.Tensor, base_chunk: torch.Tensor) -> torch.Tensor:
+        """tanh(mu): the deterministic executed chunk [B, C*A]."""
+        return torch.tanh(self.distribution(embedding, base_chunk)[0])
+
+    def log_prob(self, embedding: torch.Tensor, base_chunk: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """log pi(action | s, a_base) of executed chunks [B, K, C*A] (K candidates per state): [B, K]."""
+        mu, std = self.distribution(embedding, base_chunk)
+        action = action.clamp(-ATANH_CLIP, ATANH_CLIP)
+        pre = torch.atanh(action)
+        normal = -0.5 * ((pre - mu[:, None]) / std[:, None]) ** 2 - std.log()[:, None] - 0.5 * math.log(2 * math.pi)
+        return (normal - torch.log1p(-action.pow(2))).sum(-1)
+
+
+class CriticEnsemble(nn.Module):
+    """J Q-networks as batched weights: ``forward(embedding [B, D], chunk [B, K, C*A]) -> Q [J, B, K]``."""
+
+    def __init__(self, embed_dim: int, chunk_values: int, num_critics: int = 10, bottleneck_dim: int = 200,
+                 hidden: tuple[int, ...] = (512, 512, 512)):
+        super().__init__()
+        self.num_critics = num_critics
+        self.bottleneck = Bottleneck(embed_dim, bottleneck_dim)
+        sizes = [bottleneck_dim + chunk_values, *hidden, 1]
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
+            bound = 1 / math.sqrt(fan_in)  # nn.Linear's default initialisation, per member
+            self.weights.append(nn.Parameter(torch.empty(num_critics, fan_in, fan_out).uniform_(-bound, bound)))
+            self.biases.append(nn.Parameter(torch.empty(num_critics, 1, fan_out).uniform_(-bound, bound)))
+
+    def forward(self, embedding: torch.Tensor, chunk: torch.Tensor) -> torch.Tensor:
+        b, k, _ = chunk.shape
+        state = self.bottleneck(embedding)[:, None].expand(b, k, -1)
+        x = torch.cat([state, chunk], dim=-1).reshape(1, b * k, -1).expand(self.num_critics, -1, -1)
+        for i, (w, bias) in enumerate(zip(self.weights, self.biases)):
+            x = torch.baddbmm(bias, x, w)
+            if i < len(self.weights) - 1:
+                x = F.relu(x)
+        return x.view(self.num_critics, b, k)
+
+
+@torch.no_grad()
+def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
+    """target <- (1 - tau) target + tau source."""
+    torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)

@@ -1,0 +1,92 @@
+import torch
+
+from midas.rl.losses import critic_loss, distillation_loss, refine_elites, td_target, warmup_actor_loss
+from midas.rl.networks import CriticEnsemble, ResidualActor, polyak_update
+
+
+def test_td_target_bootstraps_through_truncation_but_not_success():
+    next_q = torch.tensor([[-10.0, -10.0, -10.0], [-20.0, -20.0, -20.0]])  # J=2 critics, B=3; mean -15
+    reward = torch.tensor([-1.0, 0.0, -1.0])
+    discount = torch.tensor([0.999**10, 0.999**3, 0.999**5])
+    terminal = torch.tensor([0.0, 1.0, 0.0])  # mid-episode, success mid-chunk, time-limit truncation
+    y = td_target(reward, discount, terminal, next_q)
+    torch.testing.assert_close(y, torch.tensor([-1 - 15 * 0.999**10, 0.0, -1 - 15 * 0.999**5]))
+
+
+def test_batched_ensemble_matches_each_member_and_members_differ():
+    torch.manual_seed(0)
+    critics = CriticEnsemble(embed_dim=8, chunk_values=6, num_critics=3, bottleneck_dim=5, hidden=(7, 7))
+    embedding, chunk = torch.randn(4, 8), torch.randn(4, 2, 6)
+    q = critics(embedding, chunk)
+    assert q.shape == (3, 4, 2)
+    x = torch.cat([critics.bottleneck(embedding)[:, None].expand(4, 2, 5), chunk], -1)
+    for j in range(3):
+        h = x
+        for i, (w, b) in enumerate(zip(critics.weights, critics.biases)):
+            h = h @ w[j] + b[j, 0]
+            h = torch.relu(h) if i < 2 else h
+        torch.testing.assert_close(q[j], h[..., 0])
+    assert not torch.allclose(q[0], q[1])
+
+
+def test_critic_loss_fits_a_target():
+    torch.manual_seed(0)
+    critics = CriticEnsemble(8, 6, num_critics=4, bottleneck_dim=5, hidden=(32, 32))
+    embedding, chunk, target = torch.randn(16, 8), torch.rand(16, 2, 3) * 2 - 1, torch.randn(16)
+    optimizer = torch.optim.Adam(critics.parameters(), lr=1e-2)
+    first = critic_loss(critics, embedding, chunk, target).item()
+    for _ in range(200):
+        loss = critic_loss(critics, embedding, chunk, target)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    assert loss.item() < 0.05 * first
+
+
+def test_polyak_update_moves_target_by_tau():
+    source, target = CriticEnsemble(4, 2, 2, 3, (5,)), CriticEnsemble(4, 2, 2, 3, (5,))
+    before = [p.clone() for p in target.parameters()]
+    polyak_update(target, source, 0.05)
+    for b, t, s in zip(before, target.parameters(), source.parameters()):
+        torch.testing.assert_close(t, 0.95 * b + 0.05 * s)
+
+
+def test_warmup_makes_the_actor_reproduce_base_chunks():
+    torch.manual_seed(0)
+    actor = ResidualActor(embed_dim=6, chunk_values=8, bottleneck_dim=16, hidden=(64, 64, 64))
+    embedding = torch.randn(32, 6)
+    base = torch.tanh(embedding @ torch.randn(6, 8)).view(32, 4, 2) * 0.9  # a base policy's chunks for these states
+    optimizer = torch.optim.Adam(actor.parameters(), lr=3e-3)
+    for _ in range(400):
+        loss = warmup_actor_loss(actor, embedding, base)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    error = (actor.mean_action(embedding, base) - base.flatten(1)).abs().max()
+    assert error < 0.1
+    # its samples stay near the base chunk: exploration starts around the base proposal
+    assert (actor.sample(embedding, base, n=4) - base.flatten(1)[:, None]).abs().mean() < 0.15
+
+
+def test_refinement_raises_elite_q_and_distillation_moves_the_actor_toward_them():
+    torch.manual_seed(0)
+    critics = CriticEnsemble(6, 8, num_critics=3, bottleneck_dim=8, hidden=(32, 32))
+    actor = ResidualActor(6, 8, bottleneck_dim=8, hidden=(32, 32, 32))
+    embedding, base = torch.randn(5, 6), torch.rand(5, 8) * 2 - 1
+    candidates = actor.sample(embedding, base, n=16)
+    with torch.no_grad():
+        all_q = critics(embedding, candidates).mean(0)
+    refined, q_before, q_after = refine_elites(critics, embedding, candidates, elites=8, steps=30, step_size=1e-2)
+    assert refined.shape == (5, 8, 8) and refined.abs().max() <= 1.0
+    torch.testing.assert_close(q_before, all_q.topk(8, dim=1).values)  # the top 8 by mean Q were kept
+    assert (q_after > q_before).all()
+    assert all(p.requires_grad for p in critics.parameters())
+    distance = lambda: (actor.mean_action(embedding, base)[:, None] - refined).pow(2).mean().item()  # noqa: E731
+    start = distance()
+    optimizer = torch.optim.Adam(actor.parameters(), lr=1e-3)
+    for _ in range(50):
+        loss = distillation_loss(actor, embedding, base, refined)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    assert distance() < 0.8 * start
