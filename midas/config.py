@@ -121,6 +121,61 @@ class StageIConfig:
 
 
 @dataclass(frozen=True)
+class StageIIConfig:
+    """Stage II: residual RL on the frozen pi_base^K (paper table "PARL hyperparameters" and appendix "MiDaS")."""
+
+    bottleneck_dim: int = 200
+    """VLM embedding bottleneck dim (PARL table: 200)."""
+    hidden: tuple[int, ...] = (512, 512, 512)
+    """Hidden dimensions of actor and critics (PARL table: (512, 512, 512))."""
+    num_critics: int = 10
+    """Number of Q-networks (PARL table: 10), reduced by their mean in targets."""
+    tau: float = 0.05
+    """Target network update rate (PARL table: 0.05)."""
+    actor_lr: float = 1e-4
+    """Actor learning rate (PARL table: 1e-4)."""
+    critic_lr: float = 3e-4
+    """Critic learning rate (PARL table: 3e-4)."""
+    grad_clip: float = 1.0
+    """Global gradient-norm clip (PARL table: 1.0)."""
+    candidates: int = 16
+    """PA-RL candidate samples N (PARL table: 16)."""
+    elites: int = 8
+    """PA-RL elite samples M (PARL table: 8)."""
+    parl_steps: int = 30
+    """PA-RL gradient-ascent steps on Q (PARL table: 30)."""
+    parl_step_size: float = 1e-3
+    """PA-RL step size (PARL table: 1e-3)."""
+    critic_updates_per_step: int = 30
+    """Critic updates per chunked env step (PARL table: 30)."""
+    actor_updates_per_step: int = 10
+    """Actor updates per chunked env step (PARL table: 10)."""
+    warmup_env_steps: int = 10_000
+    """Chunked env steps of pi_base^K rollouts that fill B_warm (appendix: 10,000)."""
+    warmup_steps: int = 10_000
+    """W: offline warmup steps (PARL table: BC warmup steps 10,000)."""
+    warmup_updates: int = 8
+    """Critic and actor updates per warmup step (PARL table: 8 each)."""
+    online_env_steps: int = 30_000
+    """Chunked env steps of online interaction. Not in the table (the paper plots curves per task); 30,000 chunks
+    is 300,000 primitive steps."""
+    eval_every: int = 1_000
+    """Chunked env steps between periodic evaluations (success against env steps)."""
+    eval_episodes: int = 50
+    """Episodes per evaluation (the protocol: 50)."""
+    actor_init_std: float = 0.1
+    """Initial pre-tanh std of the actor (not in the paper: warmup trains only the mean, so this is the starting
+    exploration noise)."""
+    fresh_base_samples: bool = True
+    """Draw a new base chunk from pi_base^K at every update (Algorithm 1, lines 6 and 19); False reuses the chunk drawn
+    when the transition was collected (one draw per state, cheaper on a CPU)."""
+    use_base_action: bool = True
+    """The actor sees the base chunk (ablation: "no base action in the actor's input")."""
+    checkpoint_every: int = 1_000
+    """Chunked env steps between resumable checkpoints (taken at the end of the episode that crosses it)."""
+
+
+@dataclass(frozen=True)
 class Config:
     """Everything a midas run is configured by; saved as JSON in every run folder."""
 
@@ -129,6 +184,7 @@ class Config:
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     pretrain: PretrainConfig = field(default_factory=PretrainConfig)
     stage1: StageIConfig = field(default_factory=StageIConfig)
+    stage2: StageIIConfig = field(default_factory=StageIIConfig)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -1,0 +1,319 @@
+"""The one online loop of Stage II (Algorithm 1, lines 3-24), shared by MiDAS and, later, the baselines.
+
+Phases, each resumable from the run folder (a checkpoint is taken at episode ends and every so many warmup steps)::
+
+    collect   roll out pi_base^K for ``warmup_env_steps`` chunks; B_warm = demos + rollouts (B and B_succ start from it)
+    warmup    W offline steps, each ``warmup_updates`` critic TD updates and actor warmup updates on B_warm
+    online    episodes of pi_res on top of pi_base^K; after each, its transitions go to B (and B_succ on success) and
+              N x k updates follow (N chunks in the episode, k critic / actor updates per chunk)
+
+Everything random comes from the run seed: episode ``i`` resets with ``episode_seed(seed, i)``; torch's and numpy's
+generators are saved with each checkpoint, so a resumed run reaches the state of an uninterrupted one.
+
+Run folder: ``config.json``, ``metrics.jsonl`` (one line per episode and per evaluation), ``learning_curve.png``,
+``state/`` (networks, optimisers, replay, RNG, counters), ``final_eval.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+from tqdm import tqdm
+
+from midas.checkpoint import load_optimizer_state, optimizer_state
+from midas.config import Config
+from midas.data.episodes import Episode
+from midas.data.replay import SuccessBalancedReplay, chunk_transition_spec, episode_to_chunks
+from midas.envs.experts import episode_seed
+from midas.envs.metaworld_env import ChunkedMetaWorldEnv
+from midas.envs.resets import ResetDistribution
+from midas.errors import MidasError
+from midas.evaluation import evaluate
+from midas.io import atomic_directory, atomic_write_json, atomic_write_text
+from midas.algos.residual import ResidualAgent
+
+EVAL_SEED_OFFSET = 1000  # evaluation resets never coincide with training resets of the same run seed
+
+
+class FrozenBase:
+    """pi_base^K, frozen: per observation batch, its embedding and one base chunk."""
+
+    def __init__(self, policy):
+        self.policy = policy.eval()
+        for p in policy.parameters():
+            p.requires_grad_(False)
+
+    @torch.no_grad()
+    def features(self, states: np.ndarray, instruction: str) -> tuple[torch.Tensor, torch.Tensor]:
+        obs = {"state": torch.as_tensor(states, dtype=torch.float32), "instruction": [instruction] * len(states)}
+        return self.policy.embed(obs), self.policy.sample(obs)
+
+
+class ResidualPolicy:
+    """pi_RL^K for evaluation: the base chunk from the given noise, then the residual actor's mean (tanh(mu))."""
+
+    def __init__(self, base: FrozenBase, agent: ResidualAgent):
+        self.base, self.agent = base, agent
+        self.noise_shape = base.policy.noise_shape
+        self.chunk_size = base.policy.chunk_size
+
+    @torch.no_grad()
+    def sample(self, obs, noise=None):
+        embedding = self.base.policy.embed(obs)
+        base_chunk = self.base.policy.sample(obs, noise)
+        return self.agent.act(embedding, base_chunk, deterministic=True)
+
+
+def stage2_spec(state_dim: int, embed_dim: int, chunk_shape: tuple[int, int]):
+    spec = chunk_transition_spec(state_dim, *chunk_shape)
+    spec.update({"embedding": ((embed_dim,), "float32"), "next_embedding": ((embed_dim,), "float32"),
+                 "base_chunk": (tuple(chunk_shape), "float32"), "next_base_chunk": (tuple(chunk_shape), "float32")})
+    return spec
+
+
+def with_features(transitions: dict[str, np.ndarray], base: FrozenBase, instruction: str) -> dict[str, np.ndarray]:
+    """Add the frozen embedding and one base chunk at each state and next state."""
+    emb, chunk = base.features(transitions["state"], instruction)
+    next_emb, next_chunk = base.features(transitions["next_state"], instruction)
+    return transitions | {"embedding": emb.numpy(), "base_chunk": chunk.numpy(), "next_embedding": next_emb.numpy(),
+                          "next_base_chunk": next_chunk.numpy()}
+
+
+@dataclass
+class Counters:
+    phase: str = "collect"
+    env_steps: int = 0  # chunked env steps, all phases
+    primitive_steps: int = 0
+    episodes: int = 0
+    warmup_step: int = 0
+    online_env_steps: int = 0
+    next_eval: int = 0
+    next_checkpoint: int = 0
+
+
+class Stage2Run:
+    """One Stage II run of MiDAS in ``run_dir`` (created, or resumed if it holds a state)."""
+
+    def __init__(self, base_policy, task: str, reset: ResetDistribution, demos: list[Episode], config: Config,
+                 run_dir: str | Path, seed: int, quiet: bool = False):
+        self.config, self.seed, self.quiet = config, seed, quiet
+        self.run_dir = Path(run_dir)
+        self.base = FrozenBase(base_policy)
+        self.chunk_shape = tuple(base_policy.noise_shape)
+        if self.chunk_shape != (config.env.chunk_size, 4):
+            raise MidasError(f"The base policy makes chunks of shape {self.chunk_shape}: expected"
+                             f" ({config.env.chunk_size}, 4) for this environment.")
+        self.env = ChunkedMetaWorldEnv(task, reset, config.env, seed=seed)
+        self.task, self.reset = self.env.task.name, reset
+        torch.manual_seed(seed)
+        self.rng = np.random.default_rng(seed)
+        self.agent = ResidualAgent(base_policy.embed_dim, self.chunk_shape, config.stage2)
+        self.replay = SuccessBalancedReplay(stage2_spec(39, base_policy.embed_dim, self.chunk_shape), config.replay)
+        self.counters = Counters(next_eval=0, next_checkpoint=config.stage2.checkpoint_every)
+        if (self.run_dir / "state" / "state.json").exists():
+            self._load()
+        else:
+            for episode in demos:
+                if not episode.success or episode.task != self.task:
+                    raise MidasError(f"A demonstration ({episode.task}, seed {episode.seed}) is not a success of"
+                                     f" {self.task}: expected successful demos of the task.")
+                transitions = with_features(episode_to_chunks(episode, config.env), self.base, self.env.instruction)
+                self.replay.main.add(transitions)
+                self.replay.success.add(transitions)
+            atomic_write_json(self.run_dir / "config.json", {"task": self.task, "seed": seed,
+                                                            "reset": reset.describe(), "demos": len(demos),
+                                                            "config": config.to_dict()})
+
+    # -- data ----------------------------------------------------------------------------------------------------------
+    def _batch(self) -> dict[str, torch.Tensor]:
+        batch = self.replay.sample(self.config.replay.batch_size, self.rng)
+        batch.pop("from_success")
+        tensors = {k: torch.from_numpy(np.asarray(v, dtype=np.float32)) for k, v in batch.items()}
+        if self.config.stage2.fresh_base_samples:  # a new draw from pi_base^K at s and s' (Algorithm 1, lines 6, 19)
+            _, tensors["base_chunk"] = self.base.features(batch["state"], self.env.instruction)
+            _, tensors["next_base_chunk"] = self.base.features(batch["next_state"], self.env.instruction)
+        return tensors
+
+    def run_episode(self, use_actor: bool) -> dict[str, Any]:
+        """One training episode (pi_base^K alone while collecting, pi_res on it online); adds it to the replay."""
+        obs, _ = self.env.reset(seed=episode_seed(self.seed, self.counters.episodes))
+        rows: list[dict[str, Any]] = []
+        done, success = False, False
+        while not done:
+            embedding, base_chunk = self.base.features(obs["state"][None], obs["instruction"])
+            chunk = self.agent.act(embedding, base_chunk)[0] if use_actor else base_chunk[0]
+            next_obs, reward, terminated, truncated, info = self.env.step_chunk(chunk.numpy())
+            rows.append({"state": obs["state"], "chunk": info["step_actions"], "reward": reward,
+                         "next_state": next_obs["state"], "terminal": float(terminated), "steps": info["steps"],
+                         "discount": info["discount"], "embedding": embedding[0].numpy(),
+                         "base_chunk": base_chunk[0].numpy()})
+            obs, done, success = next_obs, terminated or truncated, terminated
+        transitions = self._stack(rows, obs)
+        self.replay.add_episode(transitions, success)
+        self.counters.episodes += 1
+        self.counters.env_steps += len(rows)
+        self.counters.primitive_steps += self.env.steps
+        return {"success": success, "chunks": len(rows), "length": self.env.steps}
+
+    def _stack(self, rows: list[dict[str, Any]], last_obs: dict[str, Any]) -> dict[str, np.ndarray]:
+        c = self.chunk_shape[0]
+        for row in rows:  # a chunk cut short by success or the limit: pad its unexecuted tail with the last action
+            actions = row["chunk"]
+            row["chunk"] = np.concatenate([actions, np.repeat(actions[-1:], c - len(actions), axis=0)])
+        out = {k: np.stack([np.asarray(r[k]) for r in rows]).astype(np.int32 if k == "steps" else np.float32)
+               for k in rows[0]}
+        next_emb, next_chunk = self.base.features(out["next_state"], last_obs["instruction"])
+        out["next_embedding"], out["next_base_chunk"] = next_emb.numpy(), next_chunk.numpy()
+        return out
+
+    # -- phases --------------------------------------------------------------------------------------------------------
+    def train(self) -> dict[str, Any]:
+        c = self.config.stage2
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        with (self.run_dir / "metrics.jsonl").open("a") as self.log:
+            if self.counters.phase == "collect":
+                with tqdm(total=c.warmup_env_steps, initial=min(self.counters.env_steps, c.warmup_env_steps),
+                          desc="collect B_warm", unit="chunk", disable=self.quiet) as bar:
+                    while self.counters.env_steps < c.warmup_env_steps:
+                        before = self.counters.env_steps
+                        result = self.run_episode(use_actor=False)
+                        self._log({"phase": "collect", **result})
+                        bar.update(self.counters.env_steps - before)
+                self.counters.phase = "warmup"
+                self._save()
+            if self.counters.phase == "warmup":
+                with tqdm(total=c.warmup_steps, initial=self.counters.warmup_step, desc="offline warmup",
+                          unit="step", disable=self.quiet) as bar:
+                    while self.counters.warmup_step < c.warmup_steps:
+                        for _ in range(c.warmup_updates):
+                            critic = self.agent.critic_update(self._batch())
+                            actor = self.agent.warmup_actor_update(self._batch())
+                        self.counters.warmup_step += 1
+                        bar.update(1)
+                        if self.counters.warmup_step % 500 == 0 or self.counters.warmup_step == c.warmup_steps:
+                            self._log({"phase": "warmup", "warmup_step": self.counters.warmup_step, **critic, **actor})
+                            self._save()
+                self.counters.phase = "online"
+                self._save()
+            if self.counters.phase == "online":
+                with tqdm(total=c.online_env_steps, initial=self.counters.online_env_steps, desc="online RL",
+                          unit="chunk", disable=self.quiet) as bar:
+                    while self.counters.online_env_steps < c.online_env_steps:
+                        if self.counters.online_env_steps >= self.counters.next_eval:
+                            self._evaluate(c.eval_episodes)
+                            self.counters.next_eval += c.eval_every
+                        result = self.run_episode(use_actor=True)
+                        self.counters.online_env_steps += result["chunks"]
+                        metrics: dict[str, float] = {}
+                        for _ in range(result["chunks"]):
+                            for _ in range(c.critic_updates_per_step):
+                                metrics.update(self.agent.critic_update(self._batch()))
+                            for _ in range(c.actor_updates_per_step):
+                                metrics.update(self.agent.actor_update(self._batch()))
+                        self._log({"phase": "online", **result, **metrics})
+                        bar.update(result["chunks"])
+                        bar.set_postfix(success=result["success"])
+                        if self.counters.online_env_steps >= self.counters.next_checkpoint:
+                            self.counters.next_checkpoint += c.checkpoint_every
+                            self._save()
+                self._evaluate(c.eval_episodes)
+                self.counters.phase = "done"
+                self._save()
+        self.plot()
+        return self.final_evaluation()
+
+    def _log(self, row: dict[str, Any]) -> None:
+        row = {"env_steps": self.counters.env_steps, "online_env_steps": self.counters.online_env_steps,
+               "primitive_steps": self.counters.primitive_steps, "episode": self.counters.episodes, **row}
+        self.log.write(json.dumps(row) + "\n")
+        self.log.flush()
+
+    def policy(self) -> ResidualPolicy:
+        return ResidualPolicy(self.base, self.agent)
+
+    def _evaluate(self, episodes: int) -> dict[str, Any]:
+        result = evaluate(self.policy(), self.task, episodes, self.reset, seed=EVAL_SEED_OFFSET + self.seed,
+                          env_config=self.config.env, quiet=True)
+        self._log({"phase": "eval", "success_rate": result.success_rate, "ci95": result.ci95,
+                   "mean_length": result.mean_length})
+        return result.to_dict()
+
+    def final_evaluation(self) -> dict[str, Any]:
+        path = self.run_dir / "final_eval.json"
+        if not path.exists():
+            result = evaluate(self.policy(), self.task, self.config.stage2.eval_episodes, self.reset,
+                              seed=EVAL_SEED_OFFSET + self.seed, env_config=self.config.env, quiet=self.quiet)
+            atomic_write_json(path, result.to_dict())
+        return json.loads(path.read_text())
+
+    # -- persistence ---------------------------------------------------------------------------------------------------
+    def _save(self) -> None:
+        tensors = self.agent.tensors()
+        metrics = self.run_dir / "metrics.jsonl"
+        logged = len(metrics.read_text().splitlines()) if metrics.exists() else 0
+        meta: dict[str, Any] = {"counters": self.counters.__dict__, "numpy_rng": self.rng.bit_generator.state,
+                                "optimizers": {}, "metrics_lines": logged}
+        for name, optimizer in self.agent.optimizers().items():
+            opt_tensors, meta["optimizers"][name] = optimizer_state(optimizer, name)
+            tensors.update(opt_tensors)
+        tensors["rng.torch"] = torch.get_rng_state()
+        with atomic_directory(self.run_dir / "state", overwrite=True) as tmp:
+            save_file({k: v.detach().contiguous() for k, v in tensors.items()}, str(tmp / "agent.safetensors"))
+            self.replay.save(tmp / "replay")
+            atomic_write_json(tmp / "state.json", meta)
+
+    def _load(self) -> None:
+        folder = self.run_dir / "state"
+        try:
+            meta = json.loads((folder / "state.json").read_text())
+            tensors = load_file(str(folder / "agent.safetensors"))
+        except (OSError, json.JSONDecodeError) as error:
+            raise MidasError(f"The run state in {str(folder)!r} cannot be read ({error}): expected a folder written by"
+                             " midas rl.") from None
+        self.agent.load_tensors(tensors)
+        for name, optimizer in self.agent.optimizers().items():
+            load_optimizer_state(optimizer, name, tensors, meta["optimizers"][name])
+        torch.set_rng_state(tensors["rng.torch"])
+        self.rng.bit_generator.state = meta["numpy_rng"]
+        self.replay.load(folder / "replay")
+        self.counters = Counters(**meta["counters"])
+        metrics = self.run_dir / "metrics.jsonl"
+        if metrics.exists():  # drop what was logged after the checkpoint
+            lines = metrics.read_text().splitlines()[:meta["metrics_lines"]]
+            atomic_write_text(metrics, "".join(line + "\n" for line in lines))
+
+    def plot(self) -> None:
+        plot_learning_curve(self.run_dir, f"MiDAS Stage II on {self.task}")
+
+
+def plot_learning_curve(run_dir: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines() if line]
+    evals = [r for r in rows if r.get("phase") == "eval"]
+    if not evals:
+        return
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    x = [r["primitive_steps"] for r in evals]
+    ax.plot(x, [100 * r["success_rate"] for r in evals], marker="o")
+    ax.fill_between(x, [100 * r["ci95"][0] for r in evals], [100 * r["ci95"][1] for r in evals], alpha=0.2)
+    ax.set_xlabel("environment steps (primitive, all phases)")
+    ax.set_ylabel("success %")
+    ax.set_ylim(-2, 102)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    tmp = run_dir / ".learning_curve.tmp.png"
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    tmp.replace(run_dir / "learning_curve.png")

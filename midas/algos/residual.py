@@ -1,0 +1,93 @@
+"""MiDAS Stage II agent: a residual actor and a critic ensemble on the frozen pi_base^K (Algorithm 1, lines 2-22).
+
+The agent owns networks and optimisers and exposes its updates; the shared online loop (``midas.algos.online``)
+collects data and calls them. Batches are dicts of tensors with the replay's fields:
+``embedding [B, D]``, ``base_chunk [B, C, A]``, ``chunk [B, C, A]`` (executed), ``reward``, ``discount``, ``terminal``,
+``next_embedding``, ``next_base_chunk``.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import torch
+
+from midas.config import StageIIConfig
+from midas.rl.losses import critic_loss, distillation_loss, refine_elites, td_target, warmup_actor_loss
+from midas.rl.networks import CriticEnsemble, ResidualActor, polyak_update
+
+
+class ResidualAgent:
+    def __init__(self, embed_dim: int, chunk_shape: tuple[int, int], config: StageIIConfig):
+        self.config, self.chunk_shape = config, tuple(chunk_shape)
+        values = chunk_shape[0] * chunk_shape[1]
+        self.actor = ResidualActor(embed_dim, values, config.bottleneck_dim, config.hidden, config.use_base_action,
+                                   config.actor_init_std)
+        self.critics = CriticEnsemble(embed_dim, values, config.num_critics, config.bottleneck_dim, config.hidden)
+        self.target_critics = copy.deepcopy(self.critics).requires_grad_(False)
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr, fused=True)
+        self.critic_optimizer = torch.optim.Adam(self.critics.parameters(), lr=config.critic_lr, fused=True)
+
+    # -- acting --------------------------------------------------------------------------------------------------------
+    @torch.no_grad()
+    def act(self, embedding: torch.Tensor, base_chunk: torch.Tensor, deterministic: bool = False,
+            generator: torch.Generator | None = None) -> torch.Tensor:
+        """Executed chunks [B, C, A]: a sample of pi_res (training) or tanh(mu) (evaluation)."""
+        if deterministic:
+            flat = self.actor.mean_action(embedding, base_chunk)
+        else:
+            flat = self.actor.sample(embedding, base_chunk, 1, generator)[:, 0]
+        return flat.view(-1, *self.chunk_shape)
+
+    # -- updates -------------------------------------------------------------------------------------------------------
+    def _step(self, optimizer: torch.optim.Optimizer, params, loss: torch.Tensor) -> float:
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        norm = torch.nn.utils.clip_grad_norm_(params, self.config.grad_clip)
+        optimizer.step()
+        return float(norm)
+
+    def critic_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        """TD on the chunked MDP with a' ~ pi_res(. | s', a'_base), then Polyak on the targets."""
+        with torch.no_grad():
+            next_chunk = self.actor.sample(batch["next_embedding"], batch["next_base_chunk"], 1)  # [B, 1, A']
+            next_q = self.target_critics(batch["next_embedding"], next_chunk)[..., 0]  # [J, B]
+            target = td_target(batch["reward"], batch["discount"], batch["terminal"], next_q)
+        loss = critic_loss(self.critics, batch["embedding"], batch["chunk"], target)
+        norm = self._step(self.critic_optimizer, self.critics.parameters(), loss)
+        polyak_update(self.target_critics, self.critics, self.config.tau)
+        return {"critic_loss": loss.item() / self.config.num_critics, "critic_grad_norm": norm,
+                "td_target": target.mean().item()}
+
+    def warmup_actor_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        """Offline warmup: regress tanh(mu(s, a_base)) onto a_base (eq. warmup)."""
+        loss = warmup_actor_loss(self.actor, batch["embedding"], batch["base_chunk"])
+        self._step(self.actor_optimizer, self.actor.parameters(), loss)
+        return {"warmup_actor_loss": loss.item()}
+
+    def actor_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        """PA-RL: N candidates from pi_res per state, top-M by mean Q, gradient ascent on Q, distil the refined elites."""
+        c = self.config
+        with torch.no_grad():
+            candidates = self.actor.sample(batch["embedding"], batch["base_chunk"], c.candidates)
+        refined, q_before, q_after = refine_elites(self.critics, batch["embedding"], candidates, c.elites,
+                                                   c.parl_steps, c.parl_step_size)
+        loss = distillation_loss(self.actor, batch["embedding"], batch["base_chunk"], refined)
+        self._step(self.actor_optimizer, self.actor.parameters(), loss)
+        return {"actor_loss": loss.item(), "elite_q_before": q_before.mean().item(),
+                "elite_q_after": q_after.mean().item()}
+
+    # -- state ---------------------------------------------------------------------------------------------------------
+    def modules(self) -> dict[str, torch.nn.Module]:
+        return {"actor": self.actor, "critics": self.critics, "target_critics": self.target_critics}
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {"actor_optimizer": self.actor_optimizer, "critic_optimizer": self.critic_optimizer}
+
+    def tensors(self) -> dict[str, torch.Tensor]:
+        return {f"{name}.{k}": v for name, m in self.modules().items() for k, v in m.state_dict().items()}
+
+    def load_tensors(self, tensors: dict[str, Any]) -> None:
+        for name, module in self.modules().items():
+            module.load_state_dict({k[len(name) + 1:]: v for k, v in tensors.items() if k.startswith(name + ".")})

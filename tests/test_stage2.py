@@ -1,0 +1,65 @@
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from midas.algos.online import Stage2Run
+from midas.config import EnvConfig, ReplayConfig, StageIIConfig, get_preset
+from midas.envs.resets import FixedReset
+from midas.errors import MidasError
+from midas.policies import GeneralistPolicy
+
+TINY = StageIIConfig(bottleneck_dim=8, hidden=(32, 32, 32), num_critics=2, candidates=4, elites=2, parl_steps=2,
+                     critic_updates_per_step=1, actor_updates_per_step=1, warmup_env_steps=10, warmup_steps=4,
+                     warmup_updates=1, online_env_steps=15, eval_every=10, eval_episodes=2, checkpoint_every=5,
+                     fresh_base_samples=False)
+
+
+def tiny_config(**stage2):
+    config = get_preset("cpu")
+    return dataclasses.replace(config, env=EnvConfig(max_episode_steps=50), replay=ReplayConfig(batch_size=8),
+                               stage2=dataclasses.replace(TINY, **stage2))
+
+
+def make_run(tiny_base, demo, run_dir, config=None, seed=0):
+    return Stage2Run(GeneralistPolicy.load(tiny_base), "door-unlock", FixedReset(tuple(demo.config)), [demo],
+                     config or tiny_config(), run_dir, seed=seed, quiet=True)
+
+
+def test_tiny_stage2_run_end_to_end(tiny_base, door_unlock_demo, tmp_path):
+    run = make_run(tiny_base, door_unlock_demo, tmp_path / "run")
+    result = run.train()
+    assert result["episodes"] == 2
+    rows = [json.loads(line) for line in (tmp_path / "run/metrics.jsonl").read_text().splitlines()]
+    phases = [r["phase"] for r in rows]
+    assert phases[0] == "collect" and "warmup" in phases and "online" in phases and phases[-1] == "eval"
+    assert run.counters.online_env_steps >= 15 and run.counters.warmup_step == 4
+    # B holds the demo's chunks, the collected and the online episodes (5 chunks each at a 50-step limit)
+    demo_chunks = -(-door_unlock_demo.length // 10)
+    assert len(run.replay.main) == demo_chunks + 5 * (run.counters.episodes)
+    assert (tmp_path / "run/learning_curve.png").exists() and (tmp_path / "run/final_eval.json").exists()
+
+
+def test_resume_reaches_the_same_state(tiny_base, door_unlock_demo, tmp_path):
+    full = make_run(tiny_base, door_unlock_demo, tmp_path / "full", seed=1)
+    full.train()
+    short = tiny_config(online_env_steps=5)  # stops after the first online episode: "interrupted"
+    make_run(tiny_base, door_unlock_demo, tmp_path / "split", short, seed=1).train()
+    state = json.loads((tmp_path / "split/state/state.json").read_text())
+    state["counters"]["phase"] = "online"  # as if killed right after that checkpoint
+    (tmp_path / "split/state/state.json").write_text(json.dumps(state))
+    resumed = make_run(tiny_base, door_unlock_demo, tmp_path / "split", seed=1)
+    resumed.train()
+    a, b = full.agent.tensors(), resumed.agent.tensors()
+    for name in a:
+        torch.testing.assert_close(b[name], a[name], rtol=0, atol=0, msg=name)
+    assert len(full.replay.main) == len(resumed.replay.main)
+    np.testing.assert_array_equal(full.replay.main.arrays()["chunk"], resumed.replay.main.arrays()["chunk"])
+
+
+def test_base_with_another_chunk_length_is_refused(tiny_base, door_unlock_demo, tmp_path):
+    config = dataclasses.replace(tiny_config(), env=EnvConfig(chunk_size=8, max_episode_steps=50))
+    with pytest.raises(MidasError, match="chunks of shape"):
+        make_run(tiny_base, door_unlock_demo, tmp_path / "run", config)
