@@ -16,6 +16,8 @@ from pathlib import Path
 
 from midas.errors import MidasError
 
+DEFAULT_RESET = "near:0.05"  # the in-distribution protocol resets (see results/stage1/)
+
 
 def _quiet_third_party() -> None:
     # gymnasium warns about Meta-World's env registration on import; nothing a user can act on.
@@ -171,6 +173,110 @@ def cmd_bc(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- midas rl / midas adapt -------------------------------------------------------------------------------------------
+def _stage2(run_dir: Path, base: str | None, task: str, demos_path: str, reset_spec: str, preset: str, seed: int,
+            quiet: bool) -> dict:
+    from midas.algos.online import Stage2Run
+    from midas.config import get_preset
+    from midas.data.episodes import read_episodes
+    from midas.envs.resets import parse_reset
+    from midas.policies.loading import load_policy
+
+    config = get_preset(preset)
+    policy = load_policy(base)
+    run = Stage2Run(policy, task, parse_reset(reset_spec, task), read_episodes(demos_path), config, run_dir, seed,
+                    quiet=quiet)
+    return run.train()
+
+
+def _resume_args(args: argparse.Namespace, command: str) -> None:
+    """Fill the arguments of an interrupted run from its run.json; refuse a folder that holds no run."""
+    from midas.io import atomic_write_json
+
+    if args.resume:
+        path = Path(args.resume) / "run.json"
+        if not path.exists():
+            raise MidasError(f"No run to resume in {args.resume!r} (no run.json): expected a folder of midas {command}.")
+        saved = json.loads(path.read_text())
+        for key, value in saved.items():
+            setattr(args, key, value)
+        args.out = args.resume
+        return
+    missing = [name for name in ("task", "out") if getattr(args, name) is None]
+    if missing:
+        raise MidasError(f"--{missing[0]} is required (or --resume RUN_DIR).")
+    out = Path(args.out)
+    if out.exists() and any(out.iterdir()):
+        raise MidasError(f"Run folder {str(out)!r} already exists: expected a new path, or --resume {str(out)!r}.")
+    from midas.envs.tasks import get_task
+    from midas.io import ensure_writable_dir
+
+    args.task = get_task(args.task).name
+    ensure_writable_dir(out)
+    keys = ["task", "base", "demos", "reset", "preset", "seed"]
+    atomic_write_json(out / "run.json", {k: getattr(args, k) for k in keys if hasattr(args, k)})
+
+
+def cmd_rl(args: argparse.Namespace) -> int:
+    if not args.resume and not args.demos:
+        raise MidasError("--demos is required: expected the dataset of the K demonstrations (from midas demos).")
+    _resume_args(args, "rl")
+    result = _stage2(Path(args.out), args.base, args.task, args.demos, args.reset, args.preset, args.seed, args.quiet)
+    print(f"{args.task}: Stage II success {100 * result['success_rate']:.1f} % over {result['episodes']} episodes"
+          f" (95 % CI {100 * result['ci95'][0]:.1f}-{100 * result['ci95'][1]:.1f}); run folder {args.out}")
+    return 0
+
+
+def cmd_adapt(args: argparse.Namespace) -> int:
+    """Demos (collected or given), Stage I, evaluation of pi_base^K, Stage II, final evaluation: one run folder."""
+    import dataclasses
+
+    from midas.algos.stage1 import train_stage1
+    from midas.config import get_preset
+    from midas.data.episodes import read_episodes, write_episodes
+    from midas.envs.experts import collect_demonstrations
+    from midas.envs.metaworld_env import ChunkedMetaWorldEnv
+    from midas.envs.resets import parse_reset
+    from midas.evaluation import evaluate
+    from midas.io import atomic_write_json
+    from midas.policies.loading import load_policy
+
+    _resume_args(args, "adapt")
+    out = Path(args.out)
+    config = get_preset(args.preset)
+    reset = parse_reset(args.reset, args.task)
+    demos = out / "demos"
+    if str(args.demos).isdigit():
+        if not (demos / "meta" / "info.json").exists():
+            env = ChunkedMetaWorldEnv(args.task, reset, config.env, seed=args.seed)
+            collected = collect_demonstrations(env, int(args.demos), args.seed)
+            env.close()
+            write_episodes(demos, collected.episodes, overwrite=True,
+                           extra_info={"collection": {"task": args.task, "num": int(args.demos), "seed": args.seed,
+                                                      "reset": args.reset, "attempts": collected.attempts}})
+    else:
+        demos = Path(args.demos)
+    episodes = read_episodes(demos)
+    if not (out / "stage1" / "policy" / "config.json").exists():
+        train_stage1(Path(args.base) if args.base else None, episodes, config.stage1, out / "stage1", args.seed,
+                     quiet=args.quiet)
+    bc_eval = out / "stage1" / "eval.json"
+    if not bc_eval.exists():
+        result = evaluate(load_policy(out / "stage1"), args.task, config.stage2.eval_episodes, reset,
+                          seed=1000 + args.seed, env_config=config.env, quiet=args.quiet)
+        atomic_write_json(bc_eval, result.to_dict())
+    bc = json.loads(bc_eval.read_text())
+    rl = _stage2(out / "stage2", str(out / "stage1"), args.task, str(demos), args.reset, args.preset, args.seed,
+                 args.quiet)
+    summary = {"task": args.task, "demos": len(episodes), "reset": args.reset, "preset": args.preset, "seed": args.seed,
+               "bc_success_rate": bc["success_rate"], "midas_success_rate": rl["success_rate"],
+               "episodes": rl["episodes"]}
+    atomic_write_json(out / "summary.json", summary)
+    print(f"{args.task}, K = {len(episodes)}: BC (Stage I) {100 * bc['success_rate']:.1f} % ->"
+          f" MiDAS (Stage II) {100 * rl['success_rate']:.1f} % over {rl['episodes']} episodes; run folder {out}")
+    return 0
+
+
 # -- midas eval ---------------------------------------------------------------------------------------------------------
 def cmd_eval(args: argparse.Namespace) -> int:
     from midas.config import EnvConfig
@@ -250,6 +356,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_bc)
+
+    for name, helptext in (("rl", "Stage II: MiDAS residual RL on a given pi_base^K (resumable)"),
+                           ("adapt", "demos, Stage I, Stage II and final evaluation in one run folder (resumable)")):
+        p = sub.add_parser(name, help=helptext, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        p.add_argument("--task", default=None, help="Meta-World task name (required unless --resume)")
+        if name == "rl":
+            p.add_argument("--base", default=None, help="pi_base^K: a midas bc run or policy folder (default: the"
+                           " shipped generalist, i.e. the no-Stage-I ablation)")
+            p.add_argument("--demos", default=None, help="the K demonstrations (dataset folder from midas demos)")
+        else:
+            p.add_argument("--base", default=None, help="base generalist checkpoint (default: the shipped one)")
+            p.add_argument("--demos", default="1", help="K (collect K scripted demonstrations) or a dataset folder")
+        p.add_argument("--reset", default=DEFAULT_RESET, help="reset distribution of demos, training and evaluation")
+        p.add_argument("--out", default=None, help="run folder (must be new)")
+        p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue an interrupted run")
+        p.add_argument("--preset", default="cpu", help="hyper-parameter preset: paper or cpu")
+        p.add_argument("--seed", type=int, default=0)
+        p.add_argument("--quiet", action="store_true", help="no progress bars")
+        p.set_defaults(func=cmd_rl if name == "rl" else cmd_adapt)
 
     p = sub.add_parser("eval", help="evaluate a policy: success rate with a 95 %% CI, mean episode length, JSON",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
