@@ -174,15 +174,19 @@ def cmd_bc(args: argparse.Namespace) -> int:
 
 
 # -- midas rl / midas adapt -------------------------------------------------------------------------------------------
-def _stage2(run_dir: Path, base: str | None, task: str, demos_path: str, reset_spec: str, preset: str, seed: int,
+def _config(preset: str, overrides: list[str] | None):
+    from midas.config import apply_overrides, get_preset
+
+    return apply_overrides(get_preset(preset), overrides or [])
+
+
+def _stage2(run_dir: Path, base: str | None, task: str, demos_path: str, reset_spec: str, config, seed: int,
             quiet: bool) -> dict:
     from midas.algos.online import Stage2Run
-    from midas.config import get_preset
     from midas.data.episodes import read_episodes
     from midas.envs.resets import parse_reset
     from midas.policies.loading import load_policy
 
-    config = get_preset(preset)
     policy = load_policy(base)
     run = Stage2Run(policy, task, parse_reset(reset_spec, task), read_episodes(demos_path), config, run_dir, seed,
                     quiet=quiet)
@@ -211,9 +215,13 @@ def _resume_args(args: argparse.Namespace, command: str) -> None:
     from midas.envs.tasks import get_task
     from midas.io import ensure_writable_dir
 
+    from midas.envs.resets import parse_reset
+
     args.task = get_task(args.task).name
+    _config(args.preset, args.set)  # bad presets, overrides and resets fail before anything is written
+    parse_reset(args.reset, args.task)
     ensure_writable_dir(out)
-    keys = ["task", "base", "demos", "reset", "preset", "seed"]
+    keys = ["task", "base", "demos", "reset", "preset", "seed", "set"]
     atomic_write_json(out / "run.json", {k: getattr(args, k) for k in keys if hasattr(args, k)})
 
 
@@ -221,7 +229,8 @@ def cmd_rl(args: argparse.Namespace) -> int:
     if not args.resume and not args.demos:
         raise MidasError("--demos is required: expected the dataset of the K demonstrations (from midas demos).")
     _resume_args(args, "rl")
-    result = _stage2(Path(args.out), args.base, args.task, args.demos, args.reset, args.preset, args.seed, args.quiet)
+    result = _stage2(Path(args.out), args.base, args.task, args.demos, args.reset, _config(args.preset, args.set),
+                     args.seed, args.quiet)
     print(f"{args.task}: Stage II success {100 * result['success_rate']:.1f} % over {result['episodes']} episodes"
           f" (95 % CI {100 * result['ci95'][0]:.1f}-{100 * result['ci95'][1]:.1f}); run folder {args.out}")
     return 0
@@ -232,7 +241,6 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     import dataclasses
 
     from midas.algos.stage1 import train_stage1
-    from midas.config import get_preset
     from midas.data.episodes import read_episodes, write_episodes
     from midas.envs.experts import collect_demonstrations
     from midas.envs.metaworld_env import ChunkedMetaWorldEnv
@@ -243,7 +251,7 @@ def cmd_adapt(args: argparse.Namespace) -> int:
 
     _resume_args(args, "adapt")
     out = Path(args.out)
-    config = get_preset(args.preset)
+    config = _config(args.preset, args.set)
     reset = parse_reset(args.reset, args.task)
     demos = out / "demos"
     if str(args.demos).isdigit():
@@ -266,8 +274,7 @@ def cmd_adapt(args: argparse.Namespace) -> int:
                           seed=1000 + args.seed, env_config=config.env, quiet=args.quiet)
         atomic_write_json(bc_eval, result.to_dict())
     bc = json.loads(bc_eval.read_text())
-    rl = _stage2(out / "stage2", str(out / "stage1"), args.task, str(demos), args.reset, args.preset, args.seed,
-                 args.quiet)
+    rl = _stage2(out / "stage2", str(out / "stage1"), args.task, str(demos), args.reset, config, args.seed, args.quiet)
     summary = {"task": args.task, "demos": len(episodes), "reset": args.reset, "preset": args.preset, "seed": args.seed,
                "bc_success_rate": bc["success_rate"], "midas_success_rate": rl["success_rate"],
                "episodes": rl["episodes"]}
@@ -372,6 +379,8 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--out", default=None, help="run folder (must be new)")
         p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue an interrupted run")
         p.add_argument("--preset", default="cpu", help="hyper-parameter preset: paper or cpu")
+        p.add_argument("--set", action="append", default=None, metavar="SECTION.FIELD=VALUE",
+                       help="override one config value (repeatable), e.g. --set stage2.online_env_steps=2000")
         p.add_argument("--seed", type=int, default=0)
         p.add_argument("--quiet", action="store_true", help="no progress bars")
         p.set_defaults(func=cmd_rl if name == "rl" else cmd_adapt)

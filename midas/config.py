@@ -198,6 +198,29 @@ class Config:
         return _build(cls, data, "config")
 
 
+def apply_overrides(config: Config, overrides: list[str]) -> Config:
+    """``["stage2.online_env_steps=2000", "replay.batch_size=32"]`` -> a new config (values parsed as JSON)."""
+    data = config.to_dict()
+    for item in overrides:
+        key, sep, raw = item.partition("=")
+        if not sep:
+            raise MidasError(f"Override {item!r} has no '=': expected section.field=value.")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw  # a bare string
+        node = data
+        *path, last = key.split(".")
+        for part in path:
+            if not isinstance(node.get(part), dict):
+                raise MidasError(f"Override {item!r}: {part!r} is not a config section.")
+            node = node[part]
+        if last not in node or isinstance(node[last], dict):
+            raise MidasError(f"Override {item!r}: no field {last!r} there; expected one of {sorted(node)}.")
+        node[last] = value
+    return Config.from_dict(data)
+
+
 def _build(cls: type, data: Any, where: str) -> Any:
     if not isinstance(data, dict):
         raise MidasError(f"Config section {where!r} is {type(data).__name__}: expected a JSON object.")

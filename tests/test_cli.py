@@ -90,3 +90,32 @@ def test_bc_and_eval_bad_input(tmp_path, tiny_base, capsys, argv, message):
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "bc").exists()
+
+
+TINY_ADAPT = ["env.max_episode_steps=50", "replay.batch_size=8", "stage1.train.steps=5", "stage2.bottleneck_dim=8",
+              "stage2.hidden=[16,16,16]", "stage2.num_critics=2", "stage2.candidates=4", "stage2.elites=2",
+              "stage2.parl_steps=2", "stage2.critic_updates_per_step=1", "stage2.actor_updates_per_step=1",
+              "stage2.warmup_env_steps=5", "stage2.warmup_steps=2", "stage2.warmup_updates=1",
+              "stage2.online_env_steps=5", "stage2.eval_every=100", "stage2.eval_episodes=2"]
+
+
+def test_adapt_end_to_end_and_resume(tmp_path, tiny_base, capsys):
+    out = tmp_path / "adapt"
+    argv = ["adapt", "--task", "door-unlock", "--demos", "1", "--reset", "fixed", "--base", str(tiny_base),
+            "--out", str(out), "--quiet"] + [a for s in TINY_ADAPT for a in ("--set", s)]
+    assert main(argv) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["demos"] == 1 and summary["episodes"] == 2
+    assert (out / "stage2" / "learning_curve.png").exists() and (out / "stage1" / "eval.json").exists()
+    capsys.readouterr()
+    assert main(argv) == 2  # the folder exists: a new run is refused...
+    assert "--resume" in capsys.readouterr().err
+    assert main(["adapt", "--resume", str(out), "--quiet"]) == 0  # ...and a resume of a finished run just reports
+    assert json.loads((out / "summary.json").read_text()) == summary
+
+
+def test_bad_override_is_one_sentence(tmp_path, capsys):
+    assert main(["rl", "--task", "door-unlock", "--demos", str(tmp_path), "--out", str(tmp_path / "x"),
+                 "--set", "stage2.no_such_field=1"]) == 2
+    assert "no field 'no_such_field'" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
