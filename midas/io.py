@@ -14,6 +14,23 @@ from typing import Any
 from midas.errors import MidasError
 
 
+def _umask() -> int:
+    umask = os.umask(0)
+    os.umask(umask)
+    return umask
+
+
+def _make_readable(folder: Path) -> None:
+    """mkdtemp makes 0700 and safetensors writes 0600: give a finished folder the modes of any new file or folder."""
+    umask = _umask()
+    os.chmod(folder, 0o777 & ~umask)
+    for root, dirs, files in os.walk(folder):
+        for name in dirs:
+            os.chmod(os.path.join(root, name), 0o777 & ~umask)
+        for name in files:
+            os.chmod(os.path.join(root, name), 0o666 & ~umask)
+
+
 def ensure_writable_dir(path: Path) -> None:
     """Create ``path`` (and parents) if needed and check that files can be written there."""
     try:
@@ -30,6 +47,7 @@ def atomic_write_text(path: Path, text: str) -> None:
     ensure_writable_dir(path.parent)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.tmp-")
     try:
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; a result file should be as readable as any new file
         with os.fdopen(fd, "w") as handle:
             handle.write(text)
             handle.flush()
@@ -58,9 +76,7 @@ def atomic_directory(path: Path, overwrite: bool = False) -> Iterator[Path]:
     tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.tmp-"))
     try:
         yield tmp
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes 0700; a dataset should be as readable as any new folder
+        _make_readable(tmp)
         if path.exists():
             old = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.old-"))
             os.replace(path, old / path.name)

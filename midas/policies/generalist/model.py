@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -237,6 +238,7 @@ class GeneralistPolicy(nn.Module):
             tensors["instruction_embeddings"] = torch.stack([self.encoder.cache[t] for t in texts])
         tmp = folder / ".model.safetensors.tmp"
         save_file(tensors, str(tmp))
+        os.chmod(tmp, 0o644)  # safetensors writes 0600
         tmp.replace(folder / "model.safetensors")
         atomic_write_json(folder / "config.json", {"type": POLICY_TYPE, "format_version": FORMAT_VERSION,
                                                    "config": dataclasses.asdict(self.config), "instructions": texts})
