@@ -146,10 +146,10 @@ class StageIIConfig:
     """PA-RL gradient-ascent steps on Q (PARL table: 30)."""
     parl_step_size: float = 1e-3
     """PA-RL step size (PARL table: 1e-3)."""
-    critic_updates_per_step: int = 30
-    """Critic updates per chunked env step (PARL table: 30)."""
-    actor_updates_per_step: int = 10
-    """Actor updates per chunked env step (PARL table: 10)."""
+    critic_updates_per_step: float = 30
+    """Critic updates per chunked env step (PARL table: 30); a fraction spreads them (0.25: one per 4 chunks)."""
+    actor_updates_per_step: float = 10
+    """Actor updates per chunked env step (PARL table: 10); fractions as above."""
     warmup_env_steps: int = 10_000
     """Chunked env steps of pi_base^K rollouts that fill B_warm (appendix: 10,000)."""
     warmup_steps: int = 10_000
@@ -162,7 +162,9 @@ class StageIIConfig:
     eval_every: int = 1_000
     """Chunked env steps between periodic evaluations (success against env steps)."""
     eval_episodes: int = 50
-    """Episodes per evaluation (the protocol: 50)."""
+    """Episodes of the final evaluation (the protocol: 50)."""
+    curve_eval_episodes: int = 50
+    """Episodes of each periodic evaluation on the learning curve."""
     actor_init_std: float = 0.1
     """Initial pre-tanh std of the actor (not in the paper: warmup trains only the mean, so this is the starting
     exploration noise)."""

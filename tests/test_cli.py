@@ -96,7 +96,8 @@ TINY_ADAPT = ["env.max_episode_steps=50", "replay.batch_size=8", "stage1.train.s
               "stage2.hidden=[16,16,16]", "stage2.num_critics=2", "stage2.candidates=4", "stage2.elites=2",
               "stage2.parl_steps=2", "stage2.critic_updates_per_step=1", "stage2.actor_updates_per_step=1",
               "stage2.warmup_env_steps=5", "stage2.warmup_steps=2", "stage2.warmup_updates=1",
-              "stage2.online_env_steps=5", "stage2.eval_every=100", "stage2.eval_episodes=2"]
+              "stage2.online_env_steps=5", "stage2.eval_every=100", "stage2.eval_episodes=2",
+              "stage2.curve_eval_episodes=2"]
 
 
 def test_adapt_end_to_end_and_resume(tmp_path, tiny_base, capsys):

@@ -13,8 +13,8 @@ from midas.policies import GeneralistPolicy
 
 TINY = StageIIConfig(bottleneck_dim=8, hidden=(32, 32, 32), num_critics=2, candidates=4, elites=2, parl_steps=2,
                      critic_updates_per_step=1, actor_updates_per_step=1, warmup_env_steps=10, warmup_steps=4,
-                     warmup_updates=1, online_env_steps=15, eval_every=10, eval_episodes=2, checkpoint_every=5,
-                     fresh_base_samples=False)
+                     warmup_updates=1, online_env_steps=15, eval_every=10, eval_episodes=2, curve_eval_episodes=2,
+                     checkpoint_every=5, fresh_base_samples=False)
 
 
 def tiny_config(**stage2):
@@ -63,3 +63,9 @@ def test_base_with_another_chunk_length_is_refused(tiny_base, door_unlock_demo, 
     config = dataclasses.replace(tiny_config(), env=EnvConfig(chunk_size=8, max_episode_steps=50))
     with pytest.raises(MidasError, match="chunks of shape"):
         make_run(tiny_base, door_unlock_demo, tmp_path / "run", config)
+
+
+def test_fractional_updates_per_step_carry_over(tiny_base, door_unlock_demo, tmp_path):
+    run = make_run(tiny_base, door_unlock_demo, tmp_path / "run")
+    assert [run._owed("actor_updates_owed", 0.25) for _ in range(8)] == [0, 0, 0, 1, 0, 0, 0, 1]
+    assert [run._owed("critic_updates_owed", 2.5) for _ in range(4)] == [2, 3, 2, 3]

@@ -96,6 +96,8 @@ class Counters:
     online_env_steps: int = 0
     next_eval: int = 0
     next_checkpoint: int = 0
+    critic_updates_owed: float = 0.0  # fractional updates per step carry over between episodes
+    actor_updates_owed: float = 0.0
 
 
 class Stage2Run:
@@ -207,15 +209,16 @@ class Stage2Run:
                           unit="chunk", disable=self.quiet) as bar:
                     while self.counters.online_env_steps < c.online_env_steps:
                         if self.counters.online_env_steps >= self.counters.next_eval:
-                            self._evaluate(c.eval_episodes)
+                            self._evaluate(c.curve_eval_episodes)
                             self.counters.next_eval += c.eval_every
                         result = self.run_episode(use_actor=True)
                         self.counters.online_env_steps += result["chunks"]
                         metrics: dict[str, float] = {}
+                        # N x k updates after the episode, interleaved per chunk as in Algorithm 1 (lines 15-22)
                         for _ in range(result["chunks"]):
-                            for _ in range(c.critic_updates_per_step):
+                            for _ in range(self._owed("critic_updates_owed", c.critic_updates_per_step)):
                                 metrics.update(self.agent.critic_update(self._batch()))
-                            for _ in range(c.actor_updates_per_step):
+                            for _ in range(self._owed("actor_updates_owed", c.actor_updates_per_step)):
                                 metrics.update(self.agent.actor_update(self._batch()))
                         self._log({"phase": "online", **result, **metrics})
                         bar.update(result["chunks"])
@@ -223,11 +226,18 @@ class Stage2Run:
                         if self.counters.online_env_steps >= self.counters.next_checkpoint:
                             self.counters.next_checkpoint += c.checkpoint_every
                             self._save()
-                self._evaluate(c.eval_episodes)
+                self._evaluate(c.curve_eval_episodes)
                 self.counters.phase = "done"
                 self._save()
         self.plot()
         return self.final_evaluation()
+
+    def _owed(self, name: str, per_step: float) -> int:
+        """Whole updates due for one chunk at ``per_step`` updates per chunk; the fraction carries over."""
+        owed = getattr(self.counters, name) + per_step
+        due = int(owed + 1e-9)
+        setattr(self.counters, name, owed - due)
+        return due
 
     def _log(self, row: dict[str, Any]) -> None:
         row = {"env_steps": self.counters.env_steps, "online_env_steps": self.counters.online_env_steps,
