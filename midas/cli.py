@@ -16,7 +16,7 @@ from pathlib import Path
 
 from midas.errors import MidasError
 
-DEFAULT_RESET = "near:0.05"  # the in-distribution protocol resets (see results/stage1/)
+DEFAULT_RESET = "full"  # the in-distribution protocol resets, chosen in results/stage1/README.md
 
 
 def _quiet_third_party() -> None:

@@ -251,16 +251,37 @@ def paper_preset() -> Config:
 def cpu_preset() -> Config:
     """The paper preset sized for 2 CPU cores; every override says what measurement justified it.
 
-    The chunked MDP and the buffers need no change on a CPU.
-    Stage I: see ``CPU_STAGE1_TRAIN`` below.
+    The chunked MDP and the buffers need no change on a CPU. Stage I: ``CPU_STAGE1_TRAIN``; Stage II:
+    ``CPU_STAGE2_OVERRIDES``.
     """
     paper = paper_preset()
-    return dataclasses.replace(paper, preset="cpu", stage1=dataclasses.replace(paper.stage1, train=CPU_STAGE1_TRAIN))
+    return dataclasses.replace(paper, preset="cpu", stage1=dataclasses.replace(paper.stage1, train=CPU_STAGE1_TRAIN),
+                               stage2=dataclasses.replace(paper.stage2, **CPU_STAGE2_OVERRIDES))
 
 
-# Stage I on 2 cores. Placeholder until measured; replaced with the measured choice in results/stage1/.
+# Stage I on 2 cores: 16,000 steps at batch 32 take ~8 min per run here (one thread, ~30 ms a step), and the Stage I
+# table needs 60 runs. 2,000 steps with a 4x higher peak learning rate and the cosine completed within the run; the
+# comparison against the paper preset on the same demonstrations is in results/stage1/README.md.
 CPU_STAGE1_TRAIN = FlowTrainConfig(steps=2_000, batch_size=32, peak_lr=1e-4, min_lr=1e-5, warmup_steps=50,
                                    decay_steps=2_000)
+
+# Stage II on 2 cores. At the paper's sizes one PA-RL actor update (64 states x 8 elites x 30 ascent steps through 10
+# critics) takes seconds here and 10 run per chunk, so a chunk costs ~25 s of updates (results/stage2/update_cost.md).
+# These sizes keep the method's structure (same networks, ensemble, PA-RL, success balancing, warmup) and cut counts so
+# that one task adapts in about 20 minutes; whether they reach the paper's success is for the Stage II results to show.
+CPU_STAGE2_OVERRIDES: dict[str, Any] = dict(
+    warmup_env_steps=1_000,  # paper 10,000 chunks of pi_base^K rollouts
+    warmup_steps=1_000,  # paper 10,000
+    warmup_updates=2,  # paper 8 critic and 8 actor updates per warmup step
+    online_env_steps=3_000,  # about 60-100 episodes
+    critic_updates_per_step=4,  # paper 30
+    actor_updates_per_step=0.25,  # paper 10: one PA-RL update every 4 chunks
+    parl_steps=10,  # paper 30 gradient-ascent steps
+    eval_every=500,
+    curve_eval_episodes=20,  # the final evaluation keeps 50 episodes
+    fresh_base_samples=False,  # reuse the base chunk drawn at collection (saves two base samples per update)
+    checkpoint_every=500,
+)
 
 
 PRESETS = {"paper": paper_preset, "cpu": cpu_preset}
