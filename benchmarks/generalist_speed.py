@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import statistics
 import time
 from pathlib import Path
 
@@ -21,17 +20,7 @@ from midas.envs.tasks import TASKS
 from midas.policies.generalist.model import GeneralistPolicy
 from midas.policies.loading import DEFAULT_GENERALIST
 from midas.algos.stage1 import add_lora
-
-
-def median_ms(fn, repeats: int) -> float:
-    for _ in range(5):
-        fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return 1e3 * statistics.median(times)
+from _timing import median_ms  # benchmarks/_timing.py
 
 
 def observation(batch: int) -> dict:

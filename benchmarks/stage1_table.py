@@ -5,8 +5,9 @@ For every task and seed, ``midas demos`` collects 5 scripted demonstrations from
 from the same distribution with an evaluation seed (1000 + seed) that no demonstration used. Every step is a CLI call,
 recorded in the results; finished steps are skipped, so an interrupted table resumes.
 
-Run:  python benchmarks/stage1_table.py --reset near:0.05 --out results/stage1 [--tasks ML45-test] [--ks 1,3,5]
-          [--seeds 0,1,2] [--episodes 50] [--workers 2] [--scratch-k 1] [--steps N] [--lr X]
+Run:  python benchmarks/stage1_table.py --reset full --out results/stage1 [--tasks ML45-test] [--ks 1,3,5]
+          [--seeds 0,1,2] [--episodes 50] [--workers 2] [--scratch-k 1] [--scratch-seeds 0] [--steps N] [--lr X]
+          [--report-only]
 """
 
 from __future__ import annotations
@@ -47,11 +48,19 @@ def ensure_demos(args, task: str, seed: int) -> tuple[Path, list[str]]:
     return demos, cmd
 
 
+def cell_name(task: str, k: int | None, seed: int, kind: str) -> str:
+    return f"{task}/{kind}-k{k}-s{seed}" if k else f"{task}/{kind}-s{seed}"
+
+
+def result_path(args, task: str, k: int | None, seed: int, kind: str) -> Path:
+    return Path(args.runs) / f"{cell_name(task, k, seed, kind)}.eval.json"
+
+
 def cell(args, task: str, k: int | None, seed: int, kind: str) -> dict:
     """One (task, K, seed) entry; kind is 'bc', 'scratch' or 'zero-shot'."""
     runs = Path(args.runs)
-    name = f"{task}/{kind}-k{k}-s{seed}" if k else f"{task}/{kind}-s{seed}"
-    result_file = runs / f"{name}.eval.json"
+    name = cell_name(task, k, seed, kind)
+    result_file = result_path(args, task, k, seed, kind)
     log = runs / f"{name}.log"
     if result_file.exists():
         return json.loads(result_file.read_text())
@@ -91,6 +100,8 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=None)
     parser.add_argument("--lr", type=float, default=None)
     parser.add_argument("--scratch-k", type=int, default=1, help="K of the from-scratch rows (0: none)")
+    parser.add_argument("--scratch-seeds", default=None, help="seeds of the from-scratch rows (default: --seeds)")
+    parser.add_argument("--report-only", action="store_true", help="aggregate the finished cells, run nothing")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--runs", default="runs/stage1", help="run folders (not committed)")
     parser.add_argument("--out", default="results/stage1")
@@ -99,8 +110,14 @@ def main() -> None:
     tasks, seeds = resolve_tasks(args.tasks), [int(s) for s in args.seeds.split(",")]
     jobs = [(t, None, s, "zero-shot") for t in tasks for s in seeds[:1]]
     jobs += [(t, k, s, "bc") for s in seeds for t in tasks for k in args.ks]
-    jobs += [(t, args.scratch_k, s, "scratch") for s in seeds for t in tasks] if args.scratch_k else []
+    scratch_seeds = [int(s) for s in args.scratch_seeds.split(",")] if args.scratch_seeds else seeds
+    jobs += [(t, args.scratch_k, s, "scratch") for s in scratch_seeds for t in tasks] if args.scratch_k else []
     started = time.time()
+    if args.report_only:
+        finished = [(job, json.loads(path.read_text())) for job in jobs if (path := result_path(args, *job)).exists()]
+        print(f"{len(finished)} of {len(jobs)} cells finished")
+        write_tables(args, tasks, seeds, finished, 0.0)
+        return
     with ThreadPoolExecutor(args.workers) as pool:
         list(pool.map(lambda pair: ensure_demos(args, *pair), [(t, s) for s in seeds for t in tasks]))
         results = list(pool.map(lambda job: (job, cell(args, *job)), jobs))
@@ -113,18 +130,27 @@ def write_tables(args, tasks, seeds, results, seconds: float) -> None:
         table.setdefault((task, kind, k), []).append(100 * result["success_rate"])
     columns = [("zero-shot", None, "zero-shot")] + [("bc", k, f"BC K={k}") for k in args.ks]
     columns += [("scratch", args.scratch_k, f"scratch K={args.scratch_k}")] if args.scratch_k else []
-    fmt = lambda v: f"{np.mean(v):.1f} ± {np.std(v):.1f}" if len(v) > 1 else f"{v[0]:.1f}"  # noqa: E731
+    def fmt(values: list[float], expected: int) -> str:
+        text = f"{np.mean(values):.1f} ± {np.std(values):.1f}" if len(values) > 1 else f"{values[0]:.1f}"
+        return text if len(values) == expected else f"{text} (n={len(values)})"
+
+    n_scratch = len(args.scratch_seeds.split(",")) if args.scratch_seeds else len(seeds)
     lines = ["# Stage I: success (%) against the number of demonstrations K", "",
              f"`python {' '.join(sys.argv)}`", "",
              f"{time.strftime('%Y-%m-%d')}, {platform.machine()} ({os.cpu_count()} cores), {seconds / 60:.0f} min for the"
              f" missing cells; resets {args.reset}, {args.episodes} evaluation episodes per entry, mean ± std over seeds"
-             f" {','.join(map(str, seeds))} (zero-shot: one evaluation seed).", "",
+             f" {','.join(map(str, seeds))} (zero-shot: one evaluation seed; from scratch: seeds"
+             f" {args.scratch_seeds or ','.join(map(str, seeds))}); '-' marks a cell not run.", "",
              "| task | " + " | ".join(c[2] for c in columns) + " |", "|---" * (len(columns) + 1) + "|"]
     for task in tasks + ["average"]:
         cells = []
         for kind, k, _ in columns:
-            values = ([float(np.mean(table[(t, kind, k)])) for t in tasks] if task == "average" else table[(task, kind, k)])
-            cells.append(fmt(values) if task != "average" else f"{np.mean(values):.1f}")
+            if task == "average":
+                means = [float(np.mean(table[(t, kind, k)])) for t in tasks if (t, kind, k) in table]
+                cells.append(f"{np.mean(means):.1f}" if len(means) == len(tasks) else "-")
+            else:
+                expected = {"zero-shot": 1, "scratch": n_scratch}.get(kind, len(seeds))
+                cells.append(fmt(table[(task, kind, k)], expected) if (task, kind, k) in table else "-")
         lines.append(f"| {task} | " + " | ".join(cells) + " |")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

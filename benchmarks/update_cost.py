@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import platform
-import statistics
 import time
 from pathlib import Path
 
@@ -20,19 +19,9 @@ from torch import nn
 from midas.algos.residual import ResidualAgent
 from midas.config import get_preset
 from midas.rl.networks import Bottleneck, mlp
+from _timing import median_ms  # benchmarks/_timing.py
 
 EMBED, CHUNK = 128, (10, 4)
-
-
-def median_ms(fn, repeats: int) -> float:
-    for _ in range(3):
-        fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return 1e3 * statistics.median(times)
 
 
 def batch(size: int) -> dict[str, torch.Tensor]:
