@@ -14,13 +14,13 @@ import time
 from pathlib import Path
 
 import torch
+from _timing import median_ms  # benchmarks/_timing.py
 
+from midas.algos.stage1 import add_lora
 from midas.config import get_preset
 from midas.envs.tasks import TASKS
 from midas.policies.generalist.model import GeneralistPolicy
 from midas.policies.loading import DEFAULT_GENERALIST
-from midas.algos.stage1 import add_lora
-from _timing import median_ms  # benchmarks/_timing.py
 
 
 def observation(batch: int) -> dict:

@@ -108,10 +108,11 @@ def main() -> None:
     args = parser.parse_args()
     args.ks = [int(k) for k in args.ks.split(",")]
     tasks, seeds = resolve_tasks(args.tasks), [int(s) for s in args.seeds.split(",")]
-    jobs = [(t, None, s, "zero-shot") for t in tasks for s in seeds[:1]]
-    jobs += [(t, k, s, "bc") for s in seeds for t in tasks for k in args.ks]
     scratch_seeds = [int(s) for s in args.scratch_seeds.split(",")] if args.scratch_seeds else seeds
-    jobs += [(t, args.scratch_k, s, "scratch") for s in scratch_seeds for t in tasks] if args.scratch_k else []
+    jobs = [(t, None, s, "zero-shot") for t in tasks for s in seeds[:1]]
+    for s in seeds:  # seed by seed, so that an interrupted table holds whole seeds
+        jobs += [(t, k, s, "bc") for t in tasks for k in args.ks]
+        jobs += [(t, args.scratch_k, s, "scratch") for t in tasks] if args.scratch_k and s in scratch_seeds else []
     started = time.time()
     if args.report_only:
         finished = [(job, json.loads(path.read_text())) for job in jobs if (path := result_path(args, *job)).exists()]

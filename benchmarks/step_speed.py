@@ -55,7 +55,7 @@ def main() -> None:
     args = parser.parse_args()
     rng = np.random.default_rng(0)
     print(f"machine: {platform.machine()}, {platform.python_version()}, {time.strftime('%Y-%m-%d')}")
-    print(f"| task | raw env.step (steps/s) | step_chunk C=10 (steps/s) | ratio |")
+    print("| task | raw env.step (steps/s) | step_chunk C=10 (steps/s) | ratio |")
     print("|---|---|---|---|")
     ratios = []
     for task in args.tasks.split(","):

@@ -14,12 +14,12 @@ from pathlib import Path
 
 import torch
 import torch.nn.functional as F
+from _timing import median_ms  # benchmarks/_timing.py
 from torch import nn
 
 from midas.algos.residual import ResidualAgent
 from midas.config import get_preset
 from midas.rl.networks import Bottleneck, mlp
-from _timing import median_ms  # benchmarks/_timing.py
 
 EMBED, CHUNK = 128, (10, 4)
 

@@ -145,11 +145,10 @@ def cmd_pretrain(args: argparse.Namespace) -> int:
 def cmd_bc(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from midas.config import get_preset
+    from midas.algos.stage1 import train_from_scratch, train_stage1
     from midas.data.episodes import read_episodes
     from midas.envs.tasks import get_task
     from midas.io import ensure_writable_dir
-    from midas.algos.stage1 import train_from_scratch, train_stage1
 
     task = get_task(args.task)
     episodes = read_episodes(args.demos)
@@ -160,7 +159,7 @@ def cmd_bc(args: argparse.Namespace) -> int:
         if not 1 <= args.num_demos <= len(episodes):
             raise MidasError(f"--num-demos is {args.num_demos}: expected 1 to {len(episodes)} (the demos in {args.demos!r}).")
         episodes = episodes[:args.num_demos]
-    stage1 = get_preset(args.preset).stage1
+    stage1 = _config(args.preset, args.set).stage1
     stage1 = dataclasses.replace(stage1, train=_override(stage1.train, steps=args.steps, peak_lr=args.lr))
     out = Path(args.out)
     ensure_writable_dir(out)
@@ -212,10 +211,9 @@ def _resume_args(args: argparse.Namespace, command: str) -> None:
     out = Path(args.out)
     if out.exists() and any(out.iterdir()):
         raise MidasError(f"Run folder {str(out)!r} already exists: expected a new path, or --resume {str(out)!r}.")
+    from midas.envs.resets import parse_reset
     from midas.envs.tasks import get_task
     from midas.io import ensure_writable_dir
-
-    from midas.envs.resets import parse_reset
 
     args.task = get_task(args.task).name
     _config(args.preset, args.set)  # bad presets, overrides and resets fail before anything is written
@@ -238,14 +236,12 @@ def cmd_rl(args: argparse.Namespace) -> int:
 
 def cmd_adapt(args: argparse.Namespace) -> int:
     """Demos (collected or given), Stage I, evaluation of pi_base^K, Stage II, final evaluation: one run folder."""
-    import dataclasses
-
     from midas.algos.stage1 import train_stage1
     from midas.data.episodes import read_episodes, write_episodes
     from midas.envs.experts import collect_demonstrations
     from midas.envs.metaworld_env import ChunkedMetaWorldEnv
     from midas.envs.resets import parse_reset
-    from midas.evaluation import evaluate
+    from midas.evaluation import EVAL_SEED_OFFSET, evaluate
     from midas.io import atomic_write_json
     from midas.policies.loading import load_policy
 
@@ -271,7 +267,7 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     bc_eval = out / "stage1" / "eval.json"
     if not bc_eval.exists():
         result = evaluate(load_policy(out / "stage1"), args.task, config.stage2.eval_episodes, reset,
-                          seed=1000 + args.seed, env_config=config.env, quiet=args.quiet)
+                          seed=EVAL_SEED_OFFSET + args.seed, env_config=config.env, quiet=args.quiet)
         atomic_write_json(bc_eval, result.to_dict())
     bc = json.loads(bc_eval.read_text())
     rl = _stage2(out / "stage2", str(out / "stage1"), args.task, str(demos), args.reset, config, args.seed, args.quiet)
@@ -281,6 +277,33 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     atomic_write_json(out / "summary.json", summary)
     print(f"{args.task}, K = {len(episodes)}: BC (Stage I) {100 * bc['success_rate']:.1f} % ->"
           f" MiDAS (Stage II) {100 * rl['success_rate']:.1f} % over {rl['episodes']} episodes; run folder {out}")
+    return 0
+
+
+# -- midas bench --------------------------------------------------------------------------------------------------------
+def _seeds(text: str) -> list[int]:
+    """``3`` means seeds 0, 1, 2; ``0,4`` lists them."""
+    try:
+        return list(range(int(text))) if "," not in text else [int(s) for s in text.split(",")]
+    except ValueError:
+        raise MidasError(f"--seeds {text!r} is not a count or a comma-separated list of integers.") from None
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from midas.bench import Bench, BenchConfig
+
+    out = Path(args.out)
+    config = BenchConfig(tasks=[args.tasks], methods=[m for m in args.methods.split(",") if m], seeds=_seeds(args.seeds),
+                         out=out, runs=Path(args.runs or Path("runs", "bench", out.name)), num_demos=args.num_demos,
+                         reset=args.reset, preset=args.preset, overrides=args.set or [], base=args.base,
+                         episodes=args.episodes, workers=args.workers)
+    bench = Bench(config, quiet=args.quiet)
+    if args.report_only:
+        bench.aggregate(bench.finished())
+    else:
+        bench.run()
+    print((out / "table.md").read_text())
+    print(f"table, curves and per-run JSON in {out}; run folders in {config.runs}")
     return 0
 
 
@@ -358,6 +381,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", default="cpu", help="hyper-parameter preset: paper or cpu")
     p.add_argument("--steps", type=int, default=None, help="override the preset's training steps")
     p.add_argument("--lr", type=float, default=None, help="override the preset's peak learning rate")
+    p.add_argument("--set", action="append", default=None, metavar="SECTION.FIELD=VALUE",
+                   help="override one config value (repeatable), e.g. --set stage1.lora_rank=16")
     p.add_argument("--from-scratch", action="store_true",
                    help="comparison: train the generalist's architecture from random weights instead (no LoRA, no base)")
     p.add_argument("--seed", type=int, default=0)
@@ -384,6 +409,27 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--seed", type=int, default=0)
         p.add_argument("--quiet", action="store_true", help="no progress bars")
         p.set_defaults(func=cmd_rl if name == "rl" else cmd_adapt)
+
+    p = sub.add_parser("bench", help="a resumable grid of tasks x methods x seeds, aggregated into side-by-side tables",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--tasks", default="ML45-test", help="split or comma-separated tasks")
+    p.add_argument("--methods", default="zero-shot,bc,midas",
+                   help="comma-separated methods: zero-shot, bc, midas, midas-no-stage1, midas-no-success-buffer,"
+                   " midas-no-base-action")
+    p.add_argument("--seeds", default="3", help="number of seeds (0..N-1) or a comma-separated list")
+    p.add_argument("--out", required=True, help="results folder: table.md, curves/, results.json, runs/")
+    p.add_argument("--runs", default=None, help="run folders (default: runs/bench/NAME-OF-OUT; not for git)")
+    p.add_argument("--num-demos", type=int, default=1, help="K demonstrations per (task, seed)")
+    p.add_argument("--reset", default=DEFAULT_RESET, help="reset distribution of demos, training and evaluation")
+    p.add_argument("--preset", default="cpu", help="hyper-parameter preset: paper or cpu")
+    p.add_argument("--set", action="append", default=None, metavar="SECTION.FIELD=VALUE",
+                   help="override one config value of every run (repeatable)")
+    p.add_argument("--base", default=None, help="base generalist checkpoint (default: the shipped one)")
+    p.add_argument("--episodes", type=int, default=50, help="evaluation episodes of every reported number")
+    p.add_argument("--workers", type=int, default=2, help="runs at a time, each single-threaded")
+    p.add_argument("--report-only", action="store_true", help="aggregate the finished runs, run nothing")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("eval", help="evaluate a policy: success rate with a 95 %% CI, mean episode length, JSON",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)

@@ -165,6 +165,10 @@ class StageIIConfig:
     """Episodes of the final evaluation (the protocol: 50)."""
     curve_eval_episodes: int = 50
     """Episodes of each periodic evaluation on the learning curve."""
+    distillation: str = "mse"
+    """PA-RL distillation loss: "mse" regresses the actor's mean chunk onto the refined elites (the appendix: "regresses
+    toward the refined elite actions"); "nll" maximises their likelihood, which diverged here (hand-insert, cpu preset:
+    actor loss 26 at the first online update, 0 of 9 online episodes successful from a 36 % BC policy)."""
     actor_init_std: float = 0.1
     """Initial pre-tanh std of the actor (not in the paper: warmup trains only the mean, so this is the starting
     exploration noise)."""
@@ -259,8 +263,8 @@ def cpu_preset() -> Config:
                                stage2=dataclasses.replace(paper.stage2, **CPU_STAGE2_OVERRIDES))
 
 
-# Stage I on 2 cores: 16,000 steps at batch 32 take ~8 min per run here (one thread, ~30 ms a step), and the Stage I
-# table needs 60 runs. 2,000 steps with a 4x higher peak learning rate and the cosine completed within the run; the
+# Stage I on 2 cores: 16,000 steps at batch 32 take ~15 min per run here (one thread, ~57 ms a step with a second job
+# beside it), and the Stage I table needs 60 runs. 2,000 steps with a 4x higher peak learning rate and the cosine completed within the run; the
 # comparison against the paper preset on the same demonstrations is in results/stage1/README.md.
 CPU_STAGE1_TRAIN = FlowTrainConfig(steps=2_000, batch_size=32, peak_lr=1e-4, min_lr=1e-5, warmup_steps=50,
                                    decay_steps=2_000)

@@ -23,6 +23,8 @@ from midas.envs.resets import ResetDistribution, parse_reset
 from midas.envs.tasks import get_task
 from midas.errors import MidasError
 
+EVAL_SEED_OFFSET = 1000  # evaluation seed = run seed + 1000: never the resets a run trained on
+
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
     """95 % Wilson score interval of a binomial proportion (well behaved at 0 % and 100 %)."""

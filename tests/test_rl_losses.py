@@ -1,3 +1,4 @@
+import pytest
 import torch
 
 from midas.rl.losses import critic_loss, distillation_loss, refine_elites, td_target, warmup_actor_loss
@@ -68,7 +69,8 @@ def test_warmup_makes_the_actor_reproduce_base_chunks():
     assert (actor.sample(embedding, base, n=4) - base.flatten(1)[:, None]).abs().mean() < 0.15
 
 
-def test_refinement_raises_elite_q_and_distillation_moves_the_actor_toward_them():
+@pytest.mark.parametrize("kind", ["mse", "nll"])
+def test_refinement_raises_elite_q_and_distillation_moves_the_actor_toward_them(kind):
     torch.manual_seed(0)
     critics = CriticEnsemble(6, 8, num_critics=3, bottleneck_dim=8, hidden=(32, 32))
     actor = ResidualActor(6, 8, bottleneck_dim=8, hidden=(32, 32, 32))
@@ -85,8 +87,14 @@ def test_refinement_raises_elite_q_and_distillation_moves_the_actor_toward_them(
     start = distance()
     optimizer = torch.optim.Adam(actor.parameters(), lr=1e-3)
     for _ in range(50):
-        loss = distillation_loss(actor, embedding, base, refined)
+        loss = distillation_loss(actor, embedding, base, refined, kind)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
     assert distance() < 0.8 * start
+
+
+def test_unknown_distillation_loss_is_refused():
+    actor = ResidualActor(6, 8, bottleneck_dim=8, hidden=(32, 32, 32))
+    with pytest.raises(ValueError, match="distillation"):
+        distillation_loss(actor, torch.randn(2, 6), torch.zeros(2, 8), torch.zeros(2, 3, 8), "l1")

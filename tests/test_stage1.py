@@ -3,11 +3,11 @@ import json
 import pytest
 import torch
 
+from midas.algos.stage1 import add_lora, load_stage1, train_stage1
 from midas.config import FlowTrainConfig, StageIConfig
 from midas.errors import MidasError
 from midas.policies import GeneralistPolicy
 from midas.policies.loading import load_policy
-from midas.algos.stage1 import add_lora, load_stage1, train_stage1
 
 TINY = StageIConfig(lora_rank=4, lora_alpha=4, train=FlowTrainConfig(steps=30, batch_size=8, peak_lr=1e-3, min_lr=1e-4,
                                                                      warmup_steps=5, decay_steps=30, checkpoint_every=10))

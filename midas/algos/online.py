@@ -17,7 +17,6 @@ Run folder: ``config.json``, ``metrics.jsonl`` (one line per episode and per eva
 from __future__ import annotations
 
 import json
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,6 +26,7 @@ import torch
 from safetensors.torch import load_file, save_file
 from tqdm import tqdm
 
+from midas.algos.residual import ResidualAgent
 from midas.checkpoint import load_optimizer_state, optimizer_state
 from midas.config import Config
 from midas.data.episodes import Episode
@@ -35,11 +35,8 @@ from midas.envs.experts import episode_seed
 from midas.envs.metaworld_env import ChunkedMetaWorldEnv
 from midas.envs.resets import ResetDistribution
 from midas.errors import MidasError
-from midas.evaluation import evaluate
+from midas.evaluation import EVAL_SEED_OFFSET, evaluate
 from midas.io import atomic_directory, atomic_write_json, atomic_write_text
-from midas.algos.residual import ResidualAgent
-
-EVAL_SEED_OFFSET = 1000  # evaluation resets never coincide with training resets of the same run seed
 
 
 class FrozenBase:

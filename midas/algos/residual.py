@@ -14,12 +14,16 @@ from typing import Any
 import torch
 
 from midas.config import StageIIConfig
-from midas.rl.losses import critic_loss, distillation_loss, refine_elites, td_target, warmup_actor_loss
+from midas.errors import MidasError
+from midas.rl.losses import (DISTILLATION_LOSSES, critic_loss, distillation_loss, refine_elites, td_target,
+                             warmup_actor_loss)
 from midas.rl.networks import CriticEnsemble, ResidualActor, polyak_update
 
 
 class ResidualAgent:
     def __init__(self, embed_dim: int, chunk_shape: tuple[int, int], config: StageIIConfig):
+        if config.distillation not in DISTILLATION_LOSSES:
+            raise MidasError(f"stage2.distillation is {config.distillation!r}: expected one of {DISTILLATION_LOSSES}.")
         self.config, self.chunk_shape = config, tuple(chunk_shape)
         values = chunk_shape[0] * chunk_shape[1]
         self.actor = ResidualActor(embed_dim, values, config.bottleneck_dim, config.hidden, config.use_base_action,
@@ -73,7 +77,7 @@ class ResidualAgent:
             candidates = self.actor.sample(batch["embedding"], batch["base_chunk"], c.candidates)
         refined, q_before, q_after = refine_elites(self.critics, batch["embedding"], candidates, c.elites,
                                                    c.parl_steps, c.parl_step_size)
-        loss = distillation_loss(self.actor, batch["embedding"], batch["base_chunk"], refined)
+        loss = distillation_loss(self.actor, batch["embedding"], batch["base_chunk"], refined, c.distillation)
         self._step(self.actor_optimizer, self.actor.parameters(), loss)
         return {"actor_loss": loss.item(), "elite_q_before": q_before.mean().item(),
                 "elite_q_after": q_after.mean().item()}

@@ -64,7 +64,20 @@ def refine_elites(critics: CriticEnsemble, embedding: torch.Tensor, candidates: 
     return actions.detach(), q_before, q_after
 
 
+DISTILLATION_LOSSES = ("mse", "nll")
+
+
 def distillation_loss(actor: ResidualActor, embedding: torch.Tensor, base_chunk: torch.Tensor,
-                      refined: torch.Tensor) -> torch.Tensor:
-    """PA-RL distillation: maximise the actor's likelihood of the refined elites (the policy-agnostic "BC on a*")."""
-    return -actor.log_prob(embedding, base_chunk, refined).mean() / refined.shape[-1]
+                      refined: torch.Tensor, kind: str = "mse") -> torch.Tensor:
+    """PA-RL distillation toward the refined elites [B, M, A'].
+
+    ``mse``: regress the actor's mean chunk tanh(mu) onto every elite (the appendix: "a distillation loss that regresses
+    toward the refined elite actions"). ``nll``: maximise the tanh-Gaussian likelihood of the elites; elites that the
+    ascent pushed onto the box edge have atanh near infinity there, which makes this loss and its gradients explode.
+    """
+    if kind == "mse":
+        mean = actor.mean_action(embedding, base_chunk)[:, None].expand_as(refined)
+        return F.mse_loss(mean, refined.detach())
+    if kind == "nll":
+        return -actor.log_prob(embedding, base_chunk, refined.detach()).mean() / refined.shape[-1]
+    raise ValueError(f"Unknown distillation loss {kind!r}: expected one of {DISTILLATION_LOSSES}.")

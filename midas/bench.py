@@ -1,0 +1,299 @@
+"""``midas bench``: a resumable grid of (task, method, seed) runs under one protocol, aggregated into side-by-side tables.
+
+Per (task, seed) every method shares the same K scripted demonstrations and the same pi_base^K (Stage I), so the
+columns differ only in the method. Each step is a ``midas`` CLI call with its log beside its output::
+
+    RUNS/TASK/sSEED/demos              midas demos --num K --seed SEED
+    RUNS/TASK/sSEED/stage1             midas bc (pi_base^K)
+    RUNS/TASK/sSEED/METHOD.eval.json   zero-shot and bc: midas eval (50 episodes, seed 1000 + SEED)
+    RUNS/TASK/sSEED/METHOD/            RL methods: midas rl run folder (final_eval.json, metrics.jsonl)
+
+A finished step is skipped and an interrupted RL run continues with ``--resume``, so running the same bench again
+completes it. ``aggregate`` writes ``table.md`` (rows tasks and their average, columns methods, mean +- std over seeds,
+best in bold), ``curves/TASK.png`` (success against env steps, mean line and std band per method), ``results.json``
+and ``runs/*.json`` (one per run: its final evaluation, curve and commands).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import sys
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from midas.errors import MidasError
+from midas.evaluation import EVAL_SEED_OFFSET
+from midas.io import atomic_write_json, atomic_write_text, ensure_writable_dir
+
+
+@dataclass(frozen=True)
+class Method:
+    """One column of the table: an evaluation of a fixed policy, or a Stage II run with config overrides."""
+
+    description: str
+    kind: str  # "eval" (no training) or "rl" (a midas rl run)
+    policy: str = "stage1"  # "stage1" (pi_base^K) or "generalist" (the base checkpoint, no Stage I)
+    overrides: tuple[str, ...] = field(default=())
+
+
+METHODS: dict[str, Method] = {
+    "zero-shot": Method("the pretrained generalist, no demonstration", "eval", policy="generalist"),
+    "bc": Method("Stage I alone (pi_base^K)", "eval"),
+    "midas": Method("MiDAS: Stage I, then residual RL with warmup, success balancing and PA-RL", "rl"),
+    "midas-no-stage1": Method("ablation: Stage II from the zero-shot generalist", "rl", policy="generalist"),
+    "midas-no-success-buffer": Method("ablation: uniform replay batches (rho_succ = 0)", "rl",
+                                      overrides=("replay.success_ratio=0",)),
+    "midas-no-base-action": Method("ablation: the actor does not see the base chunk", "rl",
+                                   overrides=("stage2.use_base_action=false",)),
+}
+
+
+@dataclass
+class BenchConfig:
+    tasks: list[str]
+    methods: list[str]
+    seeds: list[int]
+    out: Path
+    runs: Path
+    num_demos: int = 1
+    reset: str = "full"
+    preset: str = "cpu"
+    overrides: list[str] = field(default_factory=list)
+    base: str | None = None
+    episodes: int = 50
+    workers: int = 2
+
+
+def validate(config: BenchConfig) -> BenchConfig:
+    """Resolve names and check every input before anything is written."""
+    from midas.config import apply_overrides, get_preset
+    from midas.envs.resets import parse_reset
+    from midas.envs.tasks import resolve_tasks
+
+    unknown = [m for m in config.methods if m not in METHODS]
+    if unknown:
+        raise MidasError(f"Unknown method {unknown[0]!r}: expected one of {', '.join(METHODS)}.")
+    if not config.methods or not config.seeds:
+        raise MidasError("--methods and --seeds must not be empty: expected at least one of each.")
+    config.tasks = resolve_tasks(",".join(config.tasks))
+    for name in config.methods:
+        apply_overrides(get_preset(config.preset), [*config.overrides, *METHODS[name].overrides])
+    for task in config.tasks:
+        parse_reset(config.reset, task)
+    if config.num_demos < 1 or config.workers < 1 or config.episodes < 1:
+        raise MidasError("--num-demos, --workers and --episodes must be positive integers.")
+    ensure_writable_dir(config.out)
+    ensure_writable_dir(config.runs)
+    return config
+
+
+class Bench:
+    def __init__(self, config: BenchConfig, quiet: bool = False):
+        self.config, self.quiet = validate(config), quiet
+        self._locks: dict[tuple[str, int], threading.Lock] = {}
+        self._locks_guard = threading.Lock()
+
+    # -- one run -------------------------------------------------------------------------------------------------------
+    def _midas(self, args: list[str], log: Path) -> list[str]:
+        """Run ``midas ARGS`` single-threaded (two runs share the 2 cores), appending to ``log``; raise on failure."""
+        cmd = [sys.executable, "-m", "midas.cli", *args]
+        log.parent.mkdir(parents=True, exist_ok=True)
+        env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+        with log.open("a") as handle:
+            handle.write("$ midas " + " ".join(args) + "\n")
+            handle.flush()
+            done = subprocess.run(cmd, stdout=handle, stderr=subprocess.STDOUT, env=env)
+        if done.returncode != 0:
+            raise MidasError(f"'midas {' '.join(args)}' failed (exit {done.returncode}): see {log}.")
+        return ["midas", *args]
+
+    def folder(self, task: str, seed: int) -> Path:
+        return self.config.runs / task / f"s{seed}"
+
+    def _lock(self, task: str, seed: int) -> threading.Lock:
+        with self._locks_guard:
+            return self._locks.setdefault((task, seed), threading.Lock())
+
+    def _prerequisites(self, task: str, seed: int) -> list[list[str]]:
+        """The demos and pi_base^K of (task, seed), made once and shared by every method."""
+        c, folder = self.config, self.folder(task, seed)
+        demos = ["demos", "--task", task, "--num", str(c.num_demos), "--seed", str(seed), "--reset", c.reset,
+                 "--out", str(folder / "demos"), "--overwrite", "--quiet"]
+        stage1 = ["bc", "--task", task, "--demos", str(folder / "demos"), "--out", str(folder / "stage1"),
+                  "--seed", str(seed), "--preset", c.preset, "--quiet"] + (["--base", c.base] if c.base else [])
+        stage1 += [item for s in c.overrides for item in ("--set", s)]
+        with self._lock(task, seed):
+            if not (folder / "demos" / "meta" / "info.json").exists():
+                self._midas(demos, folder / "demos.log")
+            if not (folder / "stage1" / "policy" / "config.json").exists():
+                self._midas(stage1, folder / "stage1.log")
+        return [["midas", *demos], ["midas", *stage1]]
+
+    def result_path(self, task: str, method: str, seed: int) -> Path:
+        folder = self.folder(task, seed)
+        return folder / f"{method}.eval.json" if METHODS[method].kind == "eval" else folder / method / "final_eval.json"
+
+    def run_one(self, task: str, method: str, seed: int) -> dict[str, Any]:
+        """Make (task, method, seed) if it is not finished; return its record."""
+        c, spec, folder = self.config, METHODS[method], self.folder(task, seed)
+        result = self.result_path(task, method, seed)
+        commands = self._prerequisites(task, seed) if spec.policy == "stage1" or spec.kind == "rl" else []
+        policy = str(folder / "stage1") if spec.policy == "stage1" else c.base
+        if spec.kind == "eval":
+            args = ["eval", "--task", task, "--episodes", str(c.episodes), "--reset", c.reset,
+                    "--seed", str(EVAL_SEED_OFFSET + seed), "--json", str(result), "--quiet"]
+            args += ["--policy", policy] if policy else []
+            if not result.exists():
+                self._midas(args, folder / f"{method}.log")
+            commands.append(["midas", *args])
+        else:
+            run_dir = folder / method
+            sets = [*c.overrides, *spec.overrides, f"stage2.eval_episodes={c.episodes}"]
+            args = ["rl", "--task", task, "--demos", str(folder / "demos"), "--reset", c.reset, "--seed", str(seed),
+                    "--preset", c.preset, "--out", str(run_dir), "--quiet"]
+            args += ["--base", policy] if policy else []
+            args += [item for s in sets for item in ("--set", s)]
+            if not result.exists():
+                resume = ["rl", "--resume", str(run_dir), "--quiet"]
+                self._midas(resume if (run_dir / "run.json").exists() else args, folder / f"{method}.log")
+            commands.append(["midas", *args])
+        return record(task, method, seed, result, commands)
+
+    # -- the grid ------------------------------------------------------------------------------------------------------
+    def jobs(self) -> list[tuple[str, str, int]]:
+        """Seed by seed, so that an interrupted bench holds whole seeds; evaluations first within a seed."""
+        order = sorted(self.config.methods, key=lambda m: METHODS[m].kind != "eval")
+        return [(t, m, s) for s in self.config.seeds for t in self.config.tasks for m in order]
+
+    def run(self) -> list[dict[str, Any]]:
+        from tqdm import tqdm
+
+        jobs = self.jobs()
+        done = [self.record_if_done(*job) for job in jobs]
+        todo = [job for job, rec in zip(jobs, done) if rec is None]
+        records = [rec for rec in done if rec is not None]
+        started = time.time()
+        with ThreadPoolExecutor(self.config.workers) as pool, tqdm(
+                total=len(jobs), initial=len(records), desc="bench", unit="run", disable=self.quiet) as bar:
+            for rec in pool.map(lambda job: self.run_one(*job), todo):
+                records.append(rec)
+                bar.update(1)
+                self.aggregate(records, time.time() - started)  # the tables stay current while the bench runs
+        self.aggregate(records, time.time() - started)
+        return records
+
+    def record_if_done(self, task: str, method: str, seed: int) -> dict[str, Any] | None:
+        path = self.result_path(task, method, seed)
+        return record(task, method, seed, path, []) if path.exists() else None
+
+    def finished(self) -> list[dict[str, Any]]:
+        return [rec for job in self.jobs() if (rec := self.record_if_done(*job)) is not None]
+
+    # -- aggregation ---------------------------------------------------------------------------------------------------
+    def aggregate(self, records: list[dict[str, Any]], seconds: float | None = None) -> None:
+        c = self.config
+        out = c.out
+        for rec in records:
+            atomic_write_json(out / "runs" / f"{rec['task']}-{rec['method']}-s{rec['seed']}.json", rec)
+        header = [f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores, Python {platform.python_version()};"
+                  f" {time.strftime('%Y-%m-%d')}. Preset {c.preset}, K = {c.num_demos}, resets {c.reset},"
+                  f" {c.episodes} evaluation episodes, seeds {','.join(map(str, c.seeds))}."]
+        if seconds is not None:
+            header.append(f"Wall-clock of this invocation: {seconds / 60:.1f} min ({len(records)} runs finished).")
+        atomic_write_text(out / "table.md", "\n".join([*header, "", *table_lines(records, c.tasks, c.methods)]) + "\n")
+        atomic_write_json(out / "results.json", {"config": {**c.__dict__, "out": str(c.out), "runs": str(c.runs)},
+                                                 "runs": records})
+        for task in c.tasks:
+            plot_curves([r for r in records if r["task"] == task], task, out / "curves" / f"{task}.png")
+
+
+def record(task: str, method: str, seed: int, result: Path, commands: list[list[str]]) -> dict[str, Any]:
+    data = json.loads(result.read_text())
+    rec = {"task": task, "method": method, "seed": seed, "success_rate": data["success_rate"],
+           "episodes": data["episodes"], "ci95": data.get("ci95"), "mean_length": data.get("mean_length"),
+           "commands": [" ".join(c) for c in commands]}
+    metrics = result.parent / "metrics.jsonl"
+    if METHODS[method].kind == "rl" and metrics.exists():
+        rows = [json.loads(line) for line in metrics.read_text().splitlines() if line]
+        rec["curve"] = [{"env_steps": r["env_steps"], "primitive_steps": r["primitive_steps"],
+                         "success_rate": r["success_rate"]} for r in rows if r.get("phase") == "eval"]
+    return rec
+
+
+def table_lines(records: list[dict[str, Any]], tasks: list[str], methods: list[str]) -> list[str]:
+    """Markdown shaped like the paper's Table 1: success % mean +- std over seeds, the best of each row in bold."""
+    def cell(values: list[float]) -> tuple[float, str]:
+        if not values:
+            return -1.0, "-"
+        mean, std = 100 * float(np.mean(values)), 100 * float(np.std(values))
+        return mean, f"{mean:.1f} ± {std:.1f}"
+
+    by: dict[tuple[str, str], list[float]] = {}
+    for r in records:
+        by.setdefault((r["task"], r["method"]), []).append(r["success_rate"])
+    lines = ["| task | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1) + "|"]
+    rows = [(t, {m: by.get((t, m), []) for m in methods}) for t in tasks]
+    # the average row: per seed the mean over tasks, then mean +- std over the seeds that hold every task
+    average: dict[str, list[float]] = {}
+    for m in methods:
+        per_seed: dict[int, list[float]] = {}
+        for r in records:
+            if r["method"] == m:
+                per_seed.setdefault(r["seed"], []).append(r["success_rate"])
+        average[m] = [float(np.mean(v)) for v in per_seed.values() if len(v) == len(tasks)]
+    for name, values in [*rows, ("**average**", average)]:
+        cells = [cell(values[m]) for m in methods]
+        best = max(mean for mean, _ in cells)
+        text = [f"**{s}**" if mean == best and mean >= 0 else s for mean, s in cells]
+        lines.append(f"| {name} | " + " | ".join(text) + " |")
+    if len({len(v) for v in by.values()}) > 1:
+        lines += ["", "Unequal numbers of seeds: cells average the seeds finished so far."]
+    return lines
+
+
+def plot_curves(records: list[dict[str, Any]], task: str, path: Path) -> None:
+    """Success against env steps: per RL method the mean over seeds and a std band; evaluation rows as lines."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not records:
+        return
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    methods = sorted({r["method"] for r in records}, key=list(METHODS).index)
+    for i, method in enumerate(methods):
+        runs = [r for r in records if r["method"] == method]
+        color = f"C{i}"
+        if METHODS[method].kind == "eval":
+            ax.axhline(100 * np.mean([r["success_rate"] for r in runs]), color=color, ls="--", label=method)
+            continue
+        curves = [r.get("curve", []) for r in runs if r.get("curve")]
+        if not curves:
+            continue
+        n = min(len(c) for c in curves)  # evaluation i of every seed sits at the same online step
+        x = np.mean([[p["primitive_steps"] for p in c[:n]] for c in curves], axis=0)
+        y = 100 * np.array([[p["success_rate"] for p in c[:n]] for c in curves])
+        ax.plot(x, y.mean(0), color=color, marker="o", ms=3, label=f"{method} (n={len(curves)})")
+        ax.fill_between(x, y.mean(0) - y.std(0), y.mean(0) + y.std(0), color=color, alpha=0.2)
+    ax.set_xlabel("environment steps (primitive, incl. warmup rollouts)")
+    ax.set_ylabel("success %")
+    ax.set_ylim(-2, 102)
+    ax.set_title(task)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    tmp.replace(path)

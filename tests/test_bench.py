@@ -1,0 +1,62 @@
+import json
+
+import pytest
+
+from midas.bench import table_lines
+from midas.cli import main
+from tests.test_cli import TINY_ADAPT
+
+
+def bench_argv(out, runs, base, methods):
+    return ["bench", "--tasks", "door-unlock", "--methods", methods, "--seeds", "1", "--reset", "fixed",
+            "--episodes", "2", "--base", str(base), "--out", str(out), "--runs", str(runs), "--workers", "1",
+            "--quiet"] + [a for s in TINY_ADAPT for a in ("--set", s)]
+
+
+def test_bench_runs_the_grid_and_resumes_without_redoing_finished_runs(tmp_path, tiny_base, capsys):
+    out, runs = tmp_path / "results", tmp_path / "runs"
+    assert main(bench_argv(out, runs, tiny_base, "zero-shot,bc")) == 0
+    bc_result = runs / "door-unlock" / "s0" / "bc.eval.json"
+    first = bc_result.stat().st_mtime_ns
+    # a larger grid over the same folders: the finished runs and the shared Stage I are reused, midas is added
+    assert main(bench_argv(out, runs, tiny_base, "zero-shot,bc,midas")) == 0
+    assert bc_result.stat().st_mtime_ns == first
+    assert (runs / "door-unlock" / "s0" / "stage1.log").read_text().count("$ midas bc") == 1
+    results = json.loads((out / "results.json").read_text())
+    assert sorted(r["method"] for r in results["runs"]) == ["bc", "midas", "zero-shot"]
+    midas_run = next(r for r in results["runs"] if r["method"] == "midas")
+    assert midas_run["episodes"] == 2 and midas_run["curve"] and "midas rl" in midas_run["commands"][-1]
+    assert (out / "curves" / "door-unlock.png").exists() and (out / "runs" / "door-unlock-midas-s0.json").exists()
+    table = (out / "table.md").read_text()
+    assert "| door-unlock |" in table and "| **average** |" in table
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--methods", "midas,nope"], "Unknown method 'nope'"),
+    (["--tasks", "door-unlok"], "Unknown task 'door-unlok'"),
+    (["--seeds", "x"], "--seeds 'x'"),
+    (["--set", "stage2.nope=1"], "no field 'nope'"),
+])
+def test_bench_bad_input_is_refused_before_anything_is_written(tmp_path, capsys, args, message):
+    out = tmp_path / "results"
+    assert main(["bench", "--out", str(out), "--runs", str(tmp_path / "runs"), *args]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_bench_unwritable_output(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert main(["bench", "--out", str(blocker / "results")]) == 2
+    assert "Cannot write to folder" in capsys.readouterr().err
+
+
+def test_table_is_mean_and_std_over_seeds_with_the_best_in_bold():
+    records = [{"task": t, "method": m, "seed": s, "success_rate": v}
+               for t, m, s, v in [("a", "bc", 0, 0.2), ("a", "bc", 1, 0.4), ("a", "midas", 0, 0.9), ("a", "midas", 1, 1.0),
+                                  ("b", "bc", 0, 0.6), ("b", "bc", 1, 0.6), ("b", "midas", 0, 0.5), ("b", "midas", 1, 0.5)]]
+    lines = table_lines(records, ["a", "b"], ["bc", "midas"])
+    assert lines[2] == "| a | 30.0 ± 10.0 | **95.0 ± 5.0** |"
+    assert lines[3] == "| b | **60.0 ± 0.0** | 50.0 ± 0.0 |"
+    # average: per seed the mean over tasks (bc 40, 50; midas 70, 75), then mean +- std over seeds
+    assert lines[4] == "| **average** | 45.0 ± 5.0 | **72.5 ± 2.5** |"
