@@ -128,6 +128,8 @@ class StageIIConfig:
     """VLM embedding bottleneck dim (PARL table: 200)."""
     hidden: tuple[int, ...] = (512, 512, 512)
     """Hidden dimensions of actor and critics (PARL table: (512, 512, 512))."""
+    critic_layer_norm: bool = False
+    """LayerNorm after each hidden layer of the critics. Not in the paper (False in the paper preset)."""
     num_critics: int = 10
     """Number of Q-networks (PARL table: 10), reduced by their mean in targets."""
     tau: float = 0.05
@@ -263,8 +265,8 @@ def cpu_preset() -> Config:
                                stage2=dataclasses.replace(paper.stage2, **CPU_STAGE2_OVERRIDES))
 
 
-# Stage I on 2 cores: 16,000 steps at batch 32 take ~15 min per run here (one thread, ~57 ms a step with a second job
-# beside it), and the Stage I table needs 60 runs. 2,000 steps with a 4x higher peak learning rate and the cosine completed within the run; the
+# Stage I on 2 cores: 16,000 steps at batch 32 take ~12 min per run here (725 s on one thread beside other jobs), and
+# the Stage I table needs 50 training runs. 2,000 steps with a 4x higher peak learning rate and the cosine completed within the run; the
 # comparison against the paper preset on the same demonstrations is in results/stage1/README.md.
 CPU_STAGE1_TRAIN = FlowTrainConfig(steps=2_000, batch_size=32, peak_lr=1e-4, min_lr=1e-5, warmup_steps=50,
                                    decay_steps=2_000)

@@ -14,9 +14,14 @@ def test_td_target_bootstraps_through_truncation_but_not_success():
     torch.testing.assert_close(y, torch.tensor([-1 - 15 * 0.999**10, 0.0, -1 - 15 * 0.999**5]))
 
 
-def test_batched_ensemble_matches_each_member_and_members_differ():
+@pytest.mark.parametrize("layer_norm", [False, True])
+def test_batched_ensemble_matches_each_member_and_members_differ(layer_norm):
     torch.manual_seed(0)
-    critics = CriticEnsemble(embed_dim=8, chunk_values=6, num_critics=3, bottleneck_dim=5, hidden=(7, 7))
+    critics = CriticEnsemble(embed_dim=8, chunk_values=6, num_critics=3, bottleneck_dim=5, hidden=(7, 7),
+                             layer_norm=layer_norm)
+    if layer_norm:  # non-trivial per-member affine parameters
+        for p in [*critics.norm_scales, *critics.norm_shifts]:
+            p.data.normal_()
     embedding, chunk = torch.randn(4, 8), torch.randn(4, 2, 6)
     q = critics(embedding, chunk)
     assert q.shape == (3, 4, 2)
@@ -25,7 +30,11 @@ def test_batched_ensemble_matches_each_member_and_members_differ():
         h = x
         for i, (w, b) in enumerate(zip(critics.weights, critics.biases)):
             h = h @ w[j] + b[j, 0]
-            h = torch.relu(h) if i < 2 else h
+            if i < 2:
+                if layer_norm:
+                    h = torch.nn.LayerNorm(7, elementwise_affine=False)(h) * critics.norm_scales[i][j, 0] \
+                        + critics.norm_shifts[i][j, 0]
+                h = torch.relu(h)
         torch.testing.assert_close(q[j], h[..., 0])
     assert not torch.allclose(q[0], q[1])
 

@@ -91,9 +91,9 @@ class CriticEnsemble(nn.Module):
     """J Q-networks as batched weights: ``forward(embedding [B, D], chunk [B, K, C*A]) -> Q [J, B, K]``."""
 
     def __init__(self, embed_dim: int, chunk_values: int, num_critics: int = 10, bottleneck_dim: int = 200,
-                 hidden: tuple[int, ...] = (512, 512, 512)):
+                 hidden: tuple[int, ...] = (512, 512, 512), layer_norm: bool = False):
         super().__init__()
-        self.num_critics = num_critics
+        self.num_critics, self.layer_norm = num_critics, layer_norm
         self.bottleneck = Bottleneck(embed_dim, bottleneck_dim)
         sizes = [bottleneck_dim + chunk_values, *hidden, 1]
         self.weights = nn.ParameterList()
@@ -102,6 +102,11 @@ class CriticEnsemble(nn.Module):
             bound = 1 / math.sqrt(fan_in)  # nn.Linear's default initialisation, per member
             self.weights.append(nn.Parameter(torch.empty(num_critics, fan_in, fan_out).uniform_(-bound, bound)))
             self.biases.append(nn.Parameter(torch.empty(num_critics, 1, fan_out).uniform_(-bound, bound)))
+        # LayerNorm after each hidden layer (per member affine), as in RLPD's critics: it bounds how far Q can
+        # extrapolate off the data's actions, which the actor's argmax would otherwise exploit
+        widths = hidden if layer_norm else ()
+        self.norm_scales = nn.ParameterList([nn.Parameter(torch.ones(num_critics, 1, h)) for h in widths])
+        self.norm_shifts = nn.ParameterList([nn.Parameter(torch.zeros(num_critics, 1, h)) for h in widths])
 
     def forward(self, embedding: torch.Tensor, chunk: torch.Tensor) -> torch.Tensor:
         b, k, _ = chunk.shape
@@ -110,6 +115,8 @@ class CriticEnsemble(nn.Module):
         for i, (w, bias) in enumerate(zip(self.weights, self.biases)):
             x = torch.baddbmm(bias, x, w)
             if i < len(self.weights) - 1:
+                if self.layer_norm:
+                    x = F.layer_norm(x, x.shape[-1:]) * self.norm_scales[i] + self.norm_shifts[i]
                 x = F.relu(x)
         return x.view(self.num_critics, b, k)
 
