@@ -8,6 +8,7 @@ Medians over ``repeats`` calls after a warm-up, torch on 2 threads.
 from __future__ import annotations
 
 import argparse
+import os
 import json
 import platform
 import time
@@ -70,7 +71,8 @@ def main() -> None:
         data = json.loads(report.read_text())
         rows["pretraining: demo collection, min"] = data["collect_seconds"] / 60
         rows["pretraining: training, min"] = data["train_seconds"] / 60
-    lines = ["# Generalist costs", "", f"`python benchmarks/generalist_speed.py --policy {args.policy}`", "",
+    shown = os.path.relpath(args.policy) if Path(args.policy).resolve().is_relative_to(Path.cwd()) else args.policy
+    lines = ["# Generalist costs", "", f"`python benchmarks/generalist_speed.py --policy {shown}`", "",
              f"{time.strftime('%Y-%m-%d')}, {platform.machine()}, {torch.get_num_threads()} torch threads, torch {torch.__version__}",
              "", "| quantity | value |", "|---|---|"]
     lines += [f"| {k} | {v:,.0f} |" if k == "parameters" else f"| {k} | {v:.2f} |" for k, v in rows.items()]

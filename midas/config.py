@@ -272,7 +272,7 @@ CPU_STAGE1_TRAIN = FlowTrainConfig(steps=2_000, batch_size=32, peak_lr=1e-4, min
                                    decay_steps=2_000)
 
 # Stage II on 2 cores. At the paper's sizes one PA-RL actor update (64 states x 8 elites x 30 ascent steps through 10
-# critics) takes seconds here and 10 run per chunk, so a chunk costs ~25 s of updates (results/stage2/update_cost.md).
+# critics) takes ~1.9 s here and 10 run per chunk, so a chunk costs ~20 s of updates (results/stage2/update_cost.md).
 # These sizes keep the method's structure (same networks, ensemble, PA-RL, success balancing, warmup) and cut counts so
 # that one task adapts in about 20 minutes; whether they reach the paper's success is for the Stage II results to show.
 CPU_STAGE2_OVERRIDES: dict[str, Any] = dict(
