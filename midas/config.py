@@ -152,6 +152,9 @@ class StageIIConfig:
     """Critic updates per chunked env step (PARL table: 30); a fraction spreads them (0.25: one per 4 chunks)."""
     actor_updates_per_step: float = 10
     """Actor updates per chunked env step (PARL table: 10); fractions as above."""
+    actor_start_env_steps: int = 0
+    """Online chunks before the first PA-RL actor update (not in the paper: 0). Until then the critics learn from the
+    residual actor's exploration around the base chunks while the actor stays as the warmup left it."""
     warmup_env_steps: int = 10_000
     """Chunked env steps of pi_base^K rollouts that fill B_warm (appendix: 10,000)."""
     warmup_steps: int = 10_000

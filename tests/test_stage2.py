@@ -69,3 +69,15 @@ def test_fractional_updates_per_step_carry_over(tiny_base, door_unlock_demo, tmp
     run = make_run(tiny_base, door_unlock_demo, tmp_path / "run")
     assert [run._owed("actor_updates_owed", 0.25) for _ in range(8)] == [0, 0, 0, 1, 0, 0, 0, 1]
     assert [run._owed("critic_updates_owed", 2.5) for _ in range(4)] == [2, 3, 2, 3]
+
+
+def test_actor_updates_start_after_actor_start_env_steps(tiny_base, door_unlock_demo, tmp_path):
+    run = make_run(tiny_base, door_unlock_demo, tmp_path / "run", tiny_config(actor_start_env_steps=10))
+    online_steps_at_update = []
+    update = run.agent.actor_update
+    run.agent.actor_update = lambda batch: (online_steps_at_update.append(run.counters.online_env_steps),
+                                            update(batch))[1]
+    run.train()
+    # episodes are 5 chunks long; actor updates follow only the episodes that end at online step 10 or later
+    assert online_steps_at_update and min(online_steps_at_update) >= 10
+    assert len(online_steps_at_update) == 5 * sum(1 for s in range(5, run.counters.online_env_steps + 1, 5) if s >= 10)

@@ -212,10 +212,11 @@ class Stage2Run:
                         self.counters.online_env_steps += result["chunks"]
                         metrics: dict[str, float] = {}
                         # N x k updates after the episode, interleaved per chunk as in Algorithm 1 (lines 15-22)
+                        actor_on = self.counters.online_env_steps >= c.actor_start_env_steps
                         for _ in range(result["chunks"]):
                             for _ in range(self._owed("critic_updates_owed", c.critic_updates_per_step)):
                                 metrics.update(self.agent.critic_update(self._batch()))
-                            for _ in range(self._owed("actor_updates_owed", c.actor_updates_per_step)):
+                            for _ in range(self._owed("actor_updates_owed", c.actor_updates_per_step * actor_on)):
                                 metrics.update(self.agent.actor_update(self._batch()))
                         self._log({"phase": "online", **result, **metrics})
                         bar.update(result["chunks"])
