@@ -16,7 +16,6 @@ import argparse
 import json
 import os
 import platform
-import subprocess
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -24,18 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
+from midas.bench import run_midas
 from midas.envs.tasks import resolve_tasks
 
 
 def run(cmd: list[str], log: Path) -> None:
-    log.parent.mkdir(parents=True, exist_ok=True)
-    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")  # two single-threaded jobs on 2 cores
-    with log.open("a") as handle:
-        handle.write("$ " + " ".join(cmd) + "\n")
-        handle.flush()
-        done = subprocess.run(cmd, stdout=handle, stderr=subprocess.STDOUT, env=env)
-    if done.returncode != 0:
-        raise RuntimeError(f"command failed ({done.returncode}): {' '.join(cmd)}; see {log}")
+    run_midas(cmd[1:], log)  # cmd starts with "midas"
 
 
 def ensure_demos(args, task: str, seed: int) -> tuple[Path, list[str]]:

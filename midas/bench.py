@@ -35,6 +35,19 @@ from midas.evaluation import EVAL_SEED_OFFSET
 from midas.io import atomic_write_json, atomic_write_text, ensure_writable_dir
 
 
+def run_midas(args: list[str], log: Path) -> None:
+    """Run ``midas ARGS`` single-threaded (two runs share the 2 cores), appending to ``log``; raise on failure."""
+    log.parent.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    with log.open("a") as handle:
+        handle.write("$ midas " + " ".join(args) + "\n")
+        handle.flush()
+        done = subprocess.run([sys.executable, "-m", "midas.cli", *args], stdout=handle, stderr=subprocess.STDOUT,
+                              env=env)
+    if done.returncode != 0:
+        raise MidasError(f"'midas {' '.join(args)}' failed (exit {done.returncode}): see {log}.")
+
+
 @dataclass(frozen=True)
 class Method:
     """One column of the table: an evaluation of a fixed policy, or a Stage II run with config overrides."""
@@ -104,16 +117,7 @@ class Bench:
 
     # -- one run -------------------------------------------------------------------------------------------------------
     def _midas(self, args: list[str], log: Path) -> list[str]:
-        """Run ``midas ARGS`` single-threaded (two runs share the 2 cores), appending to ``log``; raise on failure."""
-        cmd = [sys.executable, "-m", "midas.cli", *args]
-        log.parent.mkdir(parents=True, exist_ok=True)
-        env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-        with log.open("a") as handle:
-            handle.write("$ midas " + " ".join(args) + "\n")
-            handle.flush()
-            done = subprocess.run(cmd, stdout=handle, stderr=subprocess.STDOUT, env=env)
-        if done.returncode != 0:
-            raise MidasError(f"'midas {' '.join(args)}' failed (exit {done.returncode}): see {log}.")
+        run_midas(args, log)
         return ["midas", *args]
 
     def folder(self, task: str, seed: int) -> Path:
