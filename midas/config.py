@@ -132,6 +132,9 @@ class StageIIConfig:
     """LayerNorm after each hidden layer of the critics. Not in the paper (False in the paper preset)."""
     num_critics: int = 10
     """Number of Q-networks (PARL table: 10), reduced by their mean in targets."""
+    target_reduction: str = "mean"
+    """How the target ensemble's J values at (s', a') become one: "mean" (PARL table) or "min" (pessimistic; not in
+    the paper, an option from the Stage II diagnosis in results/stage2/README.md)."""
     tau: float = 0.05
     """Target network update rate (PARL table: 0.05)."""
     actor_lr: float = 1e-4

@@ -107,3 +107,11 @@ def test_unknown_distillation_loss_is_refused():
     actor = ResidualActor(6, 8, bottleneck_dim=8, hidden=(32, 32, 32))
     with pytest.raises(ValueError, match="distillation"):
         distillation_loss(actor, torch.randn(2, 6), torch.zeros(2, 8), torch.zeros(2, 3, 8), "l1")
+
+
+def test_td_target_min_reduction_takes_the_most_pessimistic_critic():
+    next_q = torch.tensor([[-10.0, -4.0], [-20.0, -2.0]])  # J=2, B=2
+    y = td_target(torch.tensor([-1.0, -1.0]), torch.tensor([1.0, 1.0]), torch.zeros(2), next_q, "min")
+    torch.testing.assert_close(y, torch.tensor([-21.0, -5.0]))
+    with pytest.raises(ValueError, match="reduction"):
+        td_target(torch.zeros(2), torch.ones(2), torch.zeros(2), next_q, "median")

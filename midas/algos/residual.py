@@ -15,8 +15,8 @@ import torch
 
 from midas.config import StageIIConfig
 from midas.errors import MidasError
-from midas.rl.losses import (DISTILLATION_LOSSES, critic_loss, distillation_loss, refine_elites, td_target,
-                             warmup_actor_loss)
+from midas.rl.losses import (DISTILLATION_LOSSES, TARGET_REDUCTIONS, critic_loss, distillation_loss, refine_elites,
+                             td_target, warmup_actor_loss)
 from midas.rl.networks import CriticEnsemble, ResidualActor, polyak_update
 
 
@@ -24,6 +24,9 @@ class ResidualAgent:
     def __init__(self, embed_dim: int, chunk_shape: tuple[int, int], config: StageIIConfig):
         if config.distillation not in DISTILLATION_LOSSES:
             raise MidasError(f"stage2.distillation is {config.distillation!r}: expected one of {DISTILLATION_LOSSES}.")
+        if config.target_reduction not in TARGET_REDUCTIONS:
+            raise MidasError(f"stage2.target_reduction is {config.target_reduction!r}: expected one of"
+                             f" {TARGET_REDUCTIONS}.")
         self.config, self.chunk_shape = config, tuple(chunk_shape)
         values = chunk_shape[0] * chunk_shape[1]
         self.actor = ResidualActor(embed_dim, values, config.bottleneck_dim, config.hidden, config.use_base_action,
@@ -58,7 +61,8 @@ class ResidualAgent:
         with torch.no_grad():
             next_chunk = self.actor.sample(batch["next_embedding"], batch["next_base_chunk"], 1)  # [B, 1, A']
             next_q = self.target_critics(batch["next_embedding"], next_chunk)[..., 0]  # [J, B]
-            target = td_target(batch["reward"], batch["discount"], batch["terminal"], next_q)
+            target = td_target(batch["reward"], batch["discount"], batch["terminal"], next_q,
+                               self.config.target_reduction)
         loss = critic_loss(self.critics, batch["embedding"], batch["chunk"], target)
         norm = self._step(self.critic_optimizer, self.critics.parameters(), loss)
         polyak_update(self.target_critics, self.critics, self.config.tau)

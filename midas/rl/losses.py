@@ -11,15 +11,21 @@ import torch.nn.functional as F
 from midas.rl.networks import CriticEnsemble, ResidualActor
 
 
+TARGET_REDUCTIONS = ("mean", "min")
+
+
 def td_target(reward: torch.Tensor, discount: torch.Tensor, terminal: torch.Tensor,
-              next_q: torch.Tensor) -> torch.Tensor:
+              next_q: torch.Tensor, reduction: str = "mean") -> torch.Tensor:
     """Eq. (TD): y = r + gamma^steps (1 - terminal) mean_j Qbar_j(s', a').
 
     ``next_q`` is [J, B] (the target ensemble at the next state and the current policy's next chunk); the ensemble is
-    reduced by its mean (PARL table: "critic ensemble reduction: mean"). ``terminal`` is 1 only on success, so a
+    reduced by its mean (PARL table: "critic ensemble reduction: mean"), or by its min (a pessimistic variant). ``terminal`` is 1 only on success, so a
     time-limit truncation still bootstraps; ``discount`` is gamma ** (primitive steps of the chunk).
     """
-    return reward + discount * (1.0 - terminal) * next_q.mean(dim=0)
+    if reduction not in TARGET_REDUCTIONS:
+        raise ValueError(f"Unknown ensemble reduction {reduction!r}: expected one of {TARGET_REDUCTIONS}.")
+    next_value = next_q.mean(dim=0) if reduction == "mean" else next_q.min(dim=0).values
+    return reward + discount * (1.0 - terminal) * next_value
 
 
 def critic_loss(critics: CriticEnsemble, embedding: torch.Tensor, chunk: torch.Tensor,
