@@ -3,6 +3,9 @@
 Least-squares linear probes on a ``midas rl`` run's main replay buffer (B_warm, or whatever the state holds), fitted on
 a random 70 % of the rows and scored (R^2 per target value) on the rest.
 
+Then, with the run's critics, Q at every main-buffer state for the state's own chunk against chunks taken from
+successful episodes: a critic that reads progress off the action scores the borrowed chunks higher.
+
 Run:  python benchmarks/stage2_probe.py --run runs/rl/hi-warm-snapshot
 """
 
@@ -13,8 +16,11 @@ import json
 from pathlib import Path
 
 import numpy as np
+import torch
+from safetensors.torch import load_file
 
 from midas.algos.online import stage2_spec
+from midas.algos.residual import ResidualAgent
 from midas.config import apply_overrides, get_preset
 from midas.data.replay import SuccessBalancedReplay
 
@@ -50,6 +56,20 @@ def main() -> None:
     for name, scores in rows:
         print(f"| {name} | {scores.mean():.2f} | {scores.min():.2f} | {scores.max():.2f} | {(scores >= 0.98).sum()}"
               f" of {len(scores)} |")
+    agent = ResidualAgent(embedding.shape[1], (config.env.chunk_size, 4), config.stage2)
+    agent.load_tensors(load_file(str(Path(args.run) / "state" / "agent.safetensors")))
+    success = replay.success.arrays()
+    rng = np.random.default_rng(0)
+    with torch.no_grad():
+        states = torch.from_numpy(embedding)
+        own = agent.critics(states, torch.from_numpy(chunk)[:, None]).mean(0)[:, 0].numpy()
+        borrowed = success["chunk"].reshape(len(success["chunk"]), -1)[rng.integers(len(success["chunk"]), size=n)]
+        other = agent.critics(states, torch.from_numpy(borrowed)[:, None]).mean(0)[:, 0].numpy()
+    print()
+    print("| Q (ensemble mean) at the main buffer's states | own chunk | a chunk from a successful episode |")
+    print("|---|---|---|")
+    print(f"| mean | {own.mean():.1f} | {other.mean():.1f} |")
+    print(f"| share of states where the borrowed chunk scores higher | - | {(other > own).mean():.2f} |")
 
 
 if __name__ == "__main__":
