@@ -158,6 +158,8 @@ class StageIIConfig:
     actor_start_env_steps: int = 0
     """Online chunks before the first PA-RL actor update (not in the paper: 0). Until then the critics learn from the
     residual actor's exploration around the base chunks while the actor stays as the warmup left it."""
+    collect_noise_std: float = 0.0
+    """Gaussian noise added to pi_base^K's chunks while collecting B_warm, clipped to the box (not in the paper: 0)."""
     warmup_env_steps: int = 10_000
     """Chunked env steps of pi_base^K rollouts that fill B_warm (appendix: 10,000)."""
     warmup_steps: int = 10_000

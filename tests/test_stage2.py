@@ -81,3 +81,13 @@ def test_actor_updates_start_after_actor_start_env_steps(tiny_base, door_unlock_
     # episodes are 5 chunks long; actor updates follow only the episodes that end at online step 10 or later
     assert online_steps_at_update and min(online_steps_at_update) >= 10
     assert len(online_steps_at_update) == 5 * sum(1 for s in range(5, run.counters.online_env_steps + 1, 5) if s >= 10)
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.3])
+def test_collection_noise_perturbs_the_executed_chunks_of_b_warm(tiny_base, door_unlock_demo, tmp_path, noise):
+    run = make_run(tiny_base, door_unlock_demo, tmp_path / "run", tiny_config(collect_noise_std=noise))
+    run.run_episode(use_actor=False)
+    rows = run.replay.main.arrays()
+    new = slice(len(rows["chunk"]) - 5, None)  # the collected episode's 5 chunks, after the demo's
+    gap = np.abs(rows["chunk"][new] - np.clip(rows["base_chunk"][new], -1, 1))
+    assert (gap.max() > 0.05) == (noise > 0)
