@@ -135,6 +135,8 @@ class StageIIConfig:
     target_reduction: str = "mean"
     """How the target ensemble's J values at (s', a') become one: "mean" (PARL table) or "min" (pessimistic; not in
     the paper, an option from the Stage II diagnosis in results/stage2/README.md)."""
+    clip_targets: bool = False
+    """Clip TD targets to the values a -1/0 chunk reward allows, [-1 / (1 - gamma^C), 0] (not in the paper)."""
     tau: float = 0.05
     """Target network update rate (PARL table: 0.05)."""
     actor_lr: float = 1e-4

@@ -115,3 +115,20 @@ def test_td_target_min_reduction_takes_the_most_pessimistic_critic():
     torch.testing.assert_close(y, torch.tensor([-21.0, -5.0]))
     with pytest.raises(ValueError, match="reduction"):
         td_target(torch.zeros(2), torch.ones(2), torch.zeros(2), next_q, "median")
+
+
+def test_clipped_targets_stay_in_the_feasible_value_range():
+    from midas.algos.residual import ResidualAgent
+    from midas.config import StageIIConfig
+
+    config = StageIIConfig(bottleneck_dim=4, hidden=(8, 8), num_critics=2, clip_targets=True)
+    agent = ResidualAgent(6, (2, 2), config, gamma=0.5)
+    with torch.no_grad():
+        agent.target_critics.biases[-1].fill_(50.0)  # an absurdly optimistic target critic
+    batch = {"embedding": torch.randn(3, 6), "next_embedding": torch.randn(3, 6), "chunk": torch.zeros(3, 2, 2),
+             "next_base_chunk": torch.zeros(3, 2, 2), "reward": -torch.ones(3), "discount": torch.full((3,), 0.25),
+             "terminal": torch.zeros(3)}
+    assert agent.critic_update(batch)["td_target"] == 0.0  # clipped to 0, the largest value; floor is -1/(1-0.25)
+    with torch.no_grad():
+        agent.target_critics.biases[-1].fill_(-50.0)
+    assert agent.critic_update(batch)["td_target"] == pytest.approx(-4 / 3, abs=1e-5)

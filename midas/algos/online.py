@@ -113,7 +113,7 @@ class Stage2Run:
         self.task, self.reset = self.env.task.name, reset
         torch.manual_seed(seed)
         self.rng = np.random.default_rng(seed)
-        self.agent = ResidualAgent(base_policy.embed_dim, self.chunk_shape, config.stage2)
+        self.agent = ResidualAgent(base_policy.embed_dim, self.chunk_shape, config.stage2, config.env.gamma)
         self.replay = SuccessBalancedReplay(stage2_spec(39, base_policy.embed_dim, self.chunk_shape), config.replay)
         self.counters = Counters(next_eval=0, next_checkpoint=config.stage2.checkpoint_every)
         if (self.run_dir / "state" / "state.json").exists():

@@ -21,13 +21,13 @@ from midas.rl.networks import CriticEnsemble, ResidualActor, polyak_update
 
 
 class ResidualAgent:
-    def __init__(self, embed_dim: int, chunk_shape: tuple[int, int], config: StageIIConfig):
+    def __init__(self, embed_dim: int, chunk_shape: tuple[int, int], config: StageIIConfig, gamma: float = 0.999):
         if config.distillation not in DISTILLATION_LOSSES:
             raise MidasError(f"stage2.distillation is {config.distillation!r}: expected one of {DISTILLATION_LOSSES}.")
         if config.target_reduction not in TARGET_REDUCTIONS:
             raise MidasError(f"stage2.target_reduction is {config.target_reduction!r}: expected one of"
                              f" {TARGET_REDUCTIONS}.")
-        self.config, self.chunk_shape = config, tuple(chunk_shape)
+        self.config, self.chunk_shape, self.gamma = config, tuple(chunk_shape), gamma
         values = chunk_shape[0] * chunk_shape[1]
         self.actor = ResidualActor(embed_dim, values, config.bottleneck_dim, config.hidden, config.use_base_action,
                                    config.actor_init_std)
@@ -63,6 +63,8 @@ class ResidualAgent:
             next_q = self.target_critics(batch["next_embedding"], next_chunk)[..., 0]  # [J, B]
             target = td_target(batch["reward"], batch["discount"], batch["terminal"], next_q,
                                self.config.target_reduction)
+            if self.config.clip_targets:  # rewards are -1 or 0 per chunk: every value lies in [-1 / (1 - gamma^C), 0]
+                target = target.clamp(-1.0 / (1.0 - self.gamma ** self.chunk_shape[0]), 0.0)
         loss = critic_loss(self.critics, batch["embedding"], batch["chunk"], target)
         norm = self._step(self.critic_optimizer, self.critics.parameters(), loss)
         polyak_update(self.target_critics, self.critics, self.config.tau)
