@@ -13,7 +13,6 @@ Run:  python benchmarks/stage2_drift.py --run runs/rl/hi-warm-snapshot --base ru
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import shutil
@@ -58,7 +57,7 @@ def main() -> None:
 
 def diagnose(run: Stage2Run, config, args: argparse.Namespace) -> None:
     agent = run.agent
-    agent.config = apply_overrides(dataclasses.replace(config), args.set).stage2
+    agent.config = apply_overrides(config, args.set).stage2
     if args.actor_std is not None:
         with torch.no_grad():
             agent.actor.log_std.bias.fill_(math.log(args.actor_std))

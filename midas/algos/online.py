@@ -150,9 +150,10 @@ class Stage2Run:
             if use_actor:
                 chunk = self.agent.act(embedding, base_chunk)[0]
             else:  # pi_base^K, optionally with exploration noise so that B_warm holds other chunks at similar states
-                noise = self.rng.normal(0.0, 1.0, base_chunk.shape[1:]) * self.config.stage2.collect_noise_std
-                chunk = (base_chunk[0] + torch.from_numpy(noise).float()).clamp(-1.0, 1.0) if noise.any() \
-                    else base_chunk[0]
+                chunk = base_chunk[0]
+                if noise_std := self.config.stage2.collect_noise_std:
+                    noise = torch.from_numpy(self.rng.normal(0.0, noise_std, chunk.shape)).float()
+                    chunk = (chunk + noise).clamp(-1.0, 1.0)
             next_obs, reward, terminated, truncated, info = self.env.step_chunk(chunk.numpy())
             rows.append({"state": obs["state"], "chunk": info["step_actions"], "reward": reward,
                          "next_state": next_obs["state"], "terminal": float(terminated), "steps": info["steps"],

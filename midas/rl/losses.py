@@ -19,8 +19,9 @@ def td_target(reward: torch.Tensor, discount: torch.Tensor, terminal: torch.Tens
     """Eq. (TD): y = r + gamma^steps (1 - terminal) mean_j Qbar_j(s', a').
 
     ``next_q`` is [J, B] (the target ensemble at the next state and the current policy's next chunk); the ensemble is
-    reduced by its mean (PARL table: "critic ensemble reduction: mean"), or by its min (a pessimistic variant). ``terminal`` is 1 only on success, so a
-    time-limit truncation still bootstraps; ``discount`` is gamma ** (primitive steps of the chunk).
+    reduced by its mean (PARL table: "critic ensemble reduction: mean"), or by its min (a pessimistic variant).
+    ``terminal`` is 1 only on success, so a time-limit truncation still bootstraps; ``discount`` is
+    gamma ** (primitive steps of the chunk).
     """
     if reduction not in TARGET_REDUCTIONS:
         raise ValueError(f"Unknown ensemble reduction {reduction!r}: expected one of {TARGET_REDUCTIONS}.")
