@@ -122,7 +122,14 @@ class StageIConfig:
 
 @dataclass(frozen=True)
 class StageIIConfig:
-    """Stage II: residual RL on the frozen pi_base^K (paper table "PARL hyperparameters" and appendix "MiDaS")."""
+    """Stage II: residual RL on the frozen pi_base^K (paper table "PARL hyperparameters" and appendix "MiDaS").
+
+    The run's schedule (online budget, evaluations, checkpoints) is shared by every algorithm of the loop; the
+    baselines' update settings are in their own sections (``dice_rl``, ``dsrl``).
+    """
+
+    algorithm: str = "midas"
+    """Whose update runs on the shared loop: "midas", "dice-rl" or "dsrl"."""
 
     bottleneck_dim: int = 200
     """VLM embedding bottleneck dim (PARL table: 200)."""
@@ -189,8 +196,110 @@ class StageIIConfig:
     when the transition was collected (one draw per state, cheaper on a CPU)."""
     use_base_action: bool = True
     """The actor sees the base chunk (ablation: "no base action in the actor's input")."""
+    residual_scale: float = 0.0
+    """0: the actor predicts the executed chunk (the paper). > 0: ablation "additive bounded residual",
+    a_exec = clip(a_base + residual_scale * tanh(u), -1, 1) (0.5 is DICE-RL's alpha)."""
+    success_bc_weight: float = 0.0
+    """Ablation "persistent success-only BC penalty": this weight times the squared error between the actor's mean
+    chunk and the executed chunk, on the batch rows drawn from B_succ, is added to every PA-RL update (0: off)."""
     checkpoint_every: int = 1_000
     """Chunked env steps between resumable checkpoints (taken at the end of the episode that crosses it)."""
+
+
+@dataclass(frozen=True)
+class DiceRLConfig:
+    """The DICE-RL baseline (paper appendix "Baselines / DICE-RL" and its table), on the shared Stage II loop."""
+
+    residual_scale: float = 0.5
+    """alpha in a_exec = clip(a_base + alpha * delta, -1, 1) (table: residual scale 0.5)."""
+    num_critics: int = 10
+    """Critic ensemble size, reduced by its mean (table: 10, mean)."""
+    hidden: tuple[int, ...] = (512, 512, 512)
+    """Hidden widths of actor and critics (table: hidden dimensions 512; three layers as MiDAS's)."""
+    bottleneck_dim: int = 200
+    """Embedding bottleneck, as MiDAS's (not in the DICE-RL table), so that both see the same state."""
+    tau: float = 0.05
+    """Target update rate (table: 0.05)."""
+    actor_lr: float = 1e-4
+    """(table: 1e-4)"""
+    critic_lr: float = 3e-4
+    """(table: 3e-4)"""
+    grad_clip: float = 1.0
+    """(table: max grad norm 1.0)"""
+    action_samples: int = 16
+    """K residual samples per state in the critic's bootstrap target and the actor's objective (table: 16)."""
+    penalty_weight: float = 1.0
+    """lambda of the filtered zero-residual penalty lambda * alpha^2 * ||delta||^2 (table: 1.0)."""
+    filter_threshold: float = 0.5
+    """epsilon: the penalty is off where Q(s, a_cur) >= Q(s, a_base) and Q(s, a_cur) - MC <= epsilon (table: 0.5)."""
+    offline_ratio_start: float = 0.5
+    """Fraction of each batch from the offline (demonstration) buffer at the first online step (table: 0.5)."""
+    offline_ratio_end: float = 0.1
+    """... decayed linearly to this (table: 0.1) ..."""
+    ratio_decay_steps: int = 500
+    """... over this many online env steps, one gradient step each (table: ratio decay horizon 500)."""
+    collect_env_steps: int = 500
+    """Chunks of pi_base^K rollouts before learning starts (table: online update start 500 steps)."""
+    warmup_steps: int = 500
+    """Demo BC warmup steps (the table gives its UTD, 10, not its length; 500 here, the online start)."""
+    warmup_updates: int = 10
+    """Actor BC (onto the demonstration's chunks) and critic TD updates per warmup step (table: demo BC warmup UTD 10)."""
+    critic_updates_per_step: float = 20
+    """(table: critic updates per step 20)"""
+    actor_updates_per_step: float = 10
+    """(table: actor updates per step 10)"""
+    actor_init_std: float = 0.1
+    """Initial pre-tanh std of delta (not in the table; MiDAS's value)."""
+
+
+@dataclass(frozen=True)
+class DSRLConfig:
+    """The DSRL baseline: SAC in the initial-noise space of the frozen pi_base^K (paper appendix "DSRL" and table)."""
+
+    hidden: tuple[int, ...] = (128, 128, 128)
+    """Actor and critic hidden widths (table: (128, 128, 128)); both act on the frozen embedding, no bottleneck."""
+    actor_lr: float = 1e-4
+    """(table: 1e-4)"""
+    critic_lr: float = 3e-4
+    """(table: 3e-4)"""
+    temperature_lr: float = 3e-4
+    """(table: 3e-4)"""
+    updates_per_step: float = 20
+    """Critic and actor updates per chunked env step (table: update-to-data ratio 20)."""
+    noise_magnitude: float = 1.0
+    """The actor's noise lies in [-m, m]^(C x A) (table: action noise magnitude 1.0)."""
+    collect_env_steps: int = 500
+    """Chunks of pi_base^K (noise ~ N(0, I)) before updates start (table: online update start 500 steps)."""
+    num_critics: int = 2
+    """Q-networks, reduced by their min in the target (SAC's clipped double Q; not in the table)."""
+    tau: float = 0.005
+    """Target update rate (SAC's default; not in the table)."""
+    initial_temperature: float = 1.0
+    """Starting entropy temperature (SAC's default; not in the table)."""
+    target_entropy_per_value: float = -1.0
+    """Target entropy per noise value; -1 x (C x A) is SAC's usual -|A| (not in the table)."""
+    grad_clip: float = 1.0
+    """Global gradient-norm clip (not in the table; MiDAS's value)."""
+
+
+@dataclass(frozen=True)
+class FilteredBCConfig:
+    """The Filtered BC baseline (paper appendix "Baselines / Filtered BC" and its table)."""
+
+    rounds: int = 20
+    """(table: number of rounds 20)"""
+    rollouts_per_round: int = 20
+    """Rollouts of the current policy per round (table: 20)."""
+    steps_per_round: int = 500
+    """Stage I gradient steps per round on demos + all successes so far (table: 500; total 10,000)."""
+    batch_size: int = 16
+    """(table: 16)"""
+    peak_lr: float = 2.5e-5
+    """(table: 2.5e-5), cosine decay to ``min_lr`` over the whole run (rounds x steps)."""
+    min_lr: float = 2.5e-6
+    """(table: 2.5e-6)"""
+    eval_every_rounds: int = 5
+    """Rounds between learning-curve evaluations (not in the table)."""
 
 
 @dataclass(frozen=True)
@@ -203,6 +312,9 @@ class Config:
     pretrain: PretrainConfig = field(default_factory=PretrainConfig)
     stage1: StageIConfig = field(default_factory=StageIConfig)
     stage2: StageIIConfig = field(default_factory=StageIIConfig)
+    dice_rl: DiceRLConfig = field(default_factory=DiceRLConfig)
+    dsrl: DSRLConfig = field(default_factory=DSRLConfig)
+    filtered_bc: FilteredBCConfig = field(default_factory=FilteredBCConfig)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -272,7 +384,8 @@ def cpu_preset() -> Config:
     """
     paper = paper_preset()
     return dataclasses.replace(paper, preset="cpu", stage1=dataclasses.replace(paper.stage1, train=CPU_STAGE1_TRAIN),
-                               stage2=dataclasses.replace(paper.stage2, **CPU_STAGE2_OVERRIDES))
+                               stage2=dataclasses.replace(paper.stage2, **CPU_STAGE2_OVERRIDES),
+                               dice_rl=dataclasses.replace(paper.dice_rl, **CPU_DICE_RL_OVERRIDES))
 
 
 # Stage I on 2 cores: 16,000 steps at batch 32 take ~12 min per run here (725 s on one thread beside other jobs), and
@@ -298,6 +411,18 @@ CPU_STAGE2_OVERRIDES: dict[str, Any] = dict(
     fresh_base_samples=False,  # reuse the base chunk drawn at collection (saves two base samples per update)
     checkpoint_every=500,
 )
+
+
+# DICE-RL on 2 cores: its critic target scores 16 samples through 10 critics and its actor update 16 more, ~4x a MiDAS
+# critic update each; at the table's 20 + 10 per chunk that is ~2 s a chunk. Cut to MiDAS's cpu critic count and the
+# table's 2:1 critic:actor ratio (measured per update in results/stage2/update_cost.md).
+CPU_DICE_RL_OVERRIDES: dict[str, Any] = dict(
+    warmup_updates=2,  # paper 10
+    critic_updates_per_step=4,  # paper 20
+    actor_updates_per_step=2,  # paper 10
+)
+# DSRL and Filtered BC run at the paper's sizes on 2 cores: DSRL's 128-wide networks make 20 updates per chunk cheap,
+# and Filtered BC's 10,000 Stage I steps at batch 16 take minutes here.
 
 
 PRESETS = {"paper": paper_preset, "cpu": cpu_preset}

@@ -1,11 +1,14 @@
-"""The one online loop of Stage II (Algorithm 1, lines 3-24), shared by MiDAS and, later, the baselines.
+"""The one online loop of Stage II (Algorithm 1, lines 3-24), shared by MiDAS and the RL baselines (DICE-RL, DSRL).
 
-Phases, each resumable from the run folder (a checkpoint is taken at episode ends and every so many warmup steps)::
+The algorithm (``stage2.algorithm``, see ``midas.algos.agent``) sizes the phases and supplies the acting and the
+updates; the loop is the same for all. Phases, each resumable from the run folder (a checkpoint is taken at episode
+ends and every so many warmup steps)::
 
-    collect   roll out pi_base^K for ``warmup_env_steps`` chunks; B_warm = demos + rollouts (B and B_succ start from it)
+    collect   roll out pi_base^K for the schedule's collect chunks; B_warm = demos + rollouts (B and B_succ start
+              from it)
     warmup    W offline steps, each ``warmup_updates`` critic TD updates and actor warmup updates on B_warm
-    online    episodes of pi_res on top of pi_base^K; after each, its transitions go to B (and B_succ on success) and
-              N x k updates follow (N chunks in the episode, k critic / actor updates per chunk)
+    online    episodes of the agent's policy on top of pi_base^K; after each, its transitions go to B (and B_succ on
+              success) and N x k updates follow (N chunks in the episode, k critic / actor updates per chunk)
 
 Everything random comes from the run seed: episode ``i`` resets with ``episode_seed(seed, i)``; torch's and numpy's
 generators are saved with each checkpoint, so a resumed run reaches the state of an uninterrupted one.
@@ -26,11 +29,11 @@ import torch
 from safetensors.torch import load_file, save_file
 from tqdm import tqdm
 
-from midas.algos.residual import ResidualAgent
+from midas.algos.agent import Agent, make_agent
 from midas.checkpoint import load_optimizer_state, optimizer_state
 from midas.config import Config
 from midas.data.episodes import Episode
-from midas.data.replay import SuccessBalancedReplay, chunk_transition_spec, episode_to_chunks
+from midas.data.replay import SuccessBalancedReplay, chunk_transition_spec, episode_to_chunks, returns_to_go
 from midas.envs.experts import episode_seed
 from midas.envs.metaworld_env import ChunkedMetaWorldEnv
 from midas.envs.resets import ResetDistribution
@@ -48,15 +51,17 @@ class FrozenBase:
             p.requires_grad_(False)
 
     @torch.no_grad()
-    def features(self, states: np.ndarray, instruction: str) -> tuple[torch.Tensor, torch.Tensor]:
+    def features(self, states: np.ndarray, instruction: str,
+                 noise: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """The embedding and one base chunk (from ``noise``, or a fresh draw) at each state."""
         obs = {"state": torch.as_tensor(states, dtype=torch.float32), "instruction": [instruction] * len(states)}
-        return self.policy.embed(obs), self.policy.sample(obs)
+        return self.policy.embed(obs), self.policy.sample(obs, noise)
 
 
-class ResidualPolicy:
-    """pi_RL^K for evaluation: the base chunk from the given noise, then the residual actor's mean (tanh(mu))."""
+class AdaptedPolicy:
+    """pi_RL^K for evaluation: the base chunk from the given noise, then the agent's deterministic action."""
 
-    def __init__(self, base: FrozenBase, agent: ResidualAgent):
+    def __init__(self, base: FrozenBase, agent: Agent):
         self.base, self.agent = base, agent
         self.noise_shape = base.policy.noise_shape
         self.chunk_size = base.policy.chunk_size
@@ -65,22 +70,28 @@ class ResidualPolicy:
     def sample(self, obs, noise=None):
         embedding = self.base.policy.embed(obs)
         base_chunk = self.base.policy.sample(obs, noise)
-        return self.agent.act(embedding, base_chunk, deterministic=True)
+        chunk, _ = self.agent.act(embedding, base_chunk, noise, lambda n: self.base.policy.sample(obs, n),
+                                  deterministic=True)
+        return chunk
 
 
 def stage2_spec(state_dim: int, embed_dim: int, chunk_shape: tuple[int, int]):
     spec = chunk_transition_spec(state_dim, *chunk_shape)
     spec.update({"embedding": ((embed_dim,), "float32"), "next_embedding": ((embed_dim,), "float32"),
-                 "base_chunk": (tuple(chunk_shape), "float32"), "next_base_chunk": (tuple(chunk_shape), "float32")})
+                 "base_chunk": (tuple(chunk_shape), "float32"), "next_base_chunk": (tuple(chunk_shape), "float32"),
+                 "noise": (tuple(chunk_shape), "float32"),  # the flow noise the executed chunk came from (DSRL)
+                 "mc_return": ((), "float32")})  # discounted return to the episode's end (DICE-RL's filter)
     return spec
 
 
 def with_features(transitions: dict[str, np.ndarray], base: FrozenBase, instruction: str) -> dict[str, np.ndarray]:
-    """Add the frozen embedding and one base chunk at each state and next state."""
+    """Add the frozen embedding and one base chunk at each state and next state, and the return to go, to a
+    demonstration's transitions (their noise is unknown: zeros)."""
     emb, chunk = base.features(transitions["state"], instruction)
     next_emb, next_chunk = base.features(transitions["next_state"], instruction)
     return transitions | {"embedding": emb.numpy(), "base_chunk": chunk.numpy(), "next_embedding": next_emb.numpy(),
-                          "next_base_chunk": next_chunk.numpy()}
+                          "next_base_chunk": next_chunk.numpy(), "noise": np.zeros_like(chunk.numpy()),
+                          "mc_return": returns_to_go(transitions["reward"], transitions["discount"])}
 
 
 @dataclass
@@ -113,7 +124,7 @@ class Stage2Run:
         self.task, self.reset = self.env.task.name, reset
         torch.manual_seed(seed)
         self.rng = np.random.default_rng(seed)
-        self.agent = ResidualAgent(base_policy.embed_dim, self.chunk_shape, config.stage2, config.env.gamma)
+        self.agent = make_agent(config, base_policy.embed_dim, self.chunk_shape)
         self.replay = SuccessBalancedReplay(stage2_spec(39, base_policy.embed_dim, self.chunk_shape), config.replay)
         self.counters = Counters(next_eval=0, next_checkpoint=config.stage2.checkpoint_every)
         if (self.run_dir / "state" / "state.json").exists():
@@ -123,17 +134,25 @@ class Stage2Run:
                 if not episode.success or episode.task != self.task:
                     raise MidasError(f"A demonstration ({episode.task}, seed {episode.seed}) is not a success of"
                                      f" {self.task}: expected successful demos of the task.")
+                if not self.agent.uses_demos:
+                    continue
                 transitions = with_features(episode_to_chunks(episode, config.env), self.base, self.env.instruction)
-                self.replay.main.add(transitions)
+                if self.agent.demos_in_main:
+                    self.replay.main.add(transitions)
                 self.replay.success.add(transitions)
             atomic_write_json(self.run_dir / "config.json", {"task": self.task, "seed": seed,
                                                             "reset": reset.describe(), "demos": len(demos),
                                                             "config": config.to_dict()})
 
     # -- data ----------------------------------------------------------------------------------------------------------
-    def _batch(self) -> dict[str, torch.Tensor]:
-        batch = self.replay.sample(self.config.replay.batch_size, self.rng)
-        batch.pop("from_success")
+    def _batch(self, source: str = "mixed") -> dict[str, torch.Tensor]:
+        """A batch for an update: success-balanced (or as the agent mixes it), or from B_succ alone."""
+        size = self.config.replay.batch_size
+        if source == "success":
+            batch = self.replay.success.sample(size, self.rng)
+            batch["from_success"] = np.ones(size, dtype=np.float32)
+        else:
+            batch = self.replay.sample(size, self.rng, self.agent.success_ratio(self.counters.online_env_steps))
         tensors = {k: torch.from_numpy(np.asarray(v, dtype=np.float32)) for k, v in batch.items()}
         if self.config.stage2.fresh_base_samples:  # a new draw from pi_base^K at s and s' (Algorithm 1, lines 6, 19)
             _, tensors["base_chunk"] = self.base.features(batch["state"], self.env.instruction)
@@ -141,16 +160,21 @@ class Stage2Run:
         return tensors
 
     def run_episode(self, use_actor: bool) -> dict[str, Any]:
-        """One training episode (pi_base^K alone while collecting, pi_res on it online); adds it to the replay."""
+        """One training episode (pi_base^K alone while collecting, the agent on it online); adds it to the replay."""
         obs, _ = self.env.reset(seed=episode_seed(self.seed, self.counters.episodes))
         rows: list[dict[str, Any]] = []
         done, success = False, False
         while not done:
-            embedding, base_chunk = self.base.features(obs["state"][None], obs["instruction"])
+            base_noise = torch.randn(1, *self.chunk_shape)
+            embedding, base_chunk = self.base.features(obs["state"][None], obs["instruction"], base_noise)
             if use_actor:
-                chunk = self.agent.act(embedding, base_chunk)[0]
+                state = obs["state"][None]
+                chunks, noises = self.agent.act(
+                    embedding, base_chunk, base_noise,
+                    lambda n, s=state, i=obs["instruction"]: self.base.features(s, i, n)[1])
+                chunk, noise = chunks[0], noises[0]
             else:  # pi_base^K, optionally with exploration noise so that B_warm holds other chunks at similar states
-                chunk = base_chunk[0]
+                chunk, noise = base_chunk[0], base_noise[0]
                 if noise_std := self.config.stage2.collect_noise_std:
                     noise = torch.from_numpy(self.rng.normal(0.0, noise_std, chunk.shape)).float()
                     chunk = (chunk + noise).clamp(-1.0, 1.0)
@@ -158,10 +182,10 @@ class Stage2Run:
             rows.append({"state": obs["state"], "chunk": info["step_actions"], "reward": reward,
                          "next_state": next_obs["state"], "terminal": float(terminated), "steps": info["steps"],
                          "discount": info["discount"], "embedding": embedding[0].numpy(),
-                         "base_chunk": base_chunk[0].numpy()})
+                         "base_chunk": base_chunk[0].numpy(), "noise": noise.numpy()})
             obs, done, success = next_obs, terminated or truncated, terminated
         transitions = self._stack(rows, obs)
-        self.replay.add_episode(transitions, success)
+        self.replay.add_episode(transitions, success and self.agent.grow_success_buffer)
         self.counters.episodes += 1
         self.counters.env_steps += len(rows)
         self.counters.primitive_steps += self.env.steps
@@ -176,17 +200,18 @@ class Stage2Run:
                for k in rows[0]}
         next_emb, next_chunk = self.base.features(out["next_state"], last_obs["instruction"])
         out["next_embedding"], out["next_base_chunk"] = next_emb.numpy(), next_chunk.numpy()
+        out["mc_return"] = returns_to_go(out["reward"], out["discount"])
         return out
 
     # -- phases --------------------------------------------------------------------------------------------------------
     def train(self) -> dict[str, Any]:
-        c = self.config.stage2
+        c, plan = self.config.stage2, self.agent.schedule
         self.run_dir.mkdir(parents=True, exist_ok=True)
         with (self.run_dir / "metrics.jsonl").open("a") as self.log:
             if self.counters.phase == "collect":
-                with tqdm(total=c.warmup_env_steps, initial=min(self.counters.env_steps, c.warmup_env_steps),
+                with tqdm(total=plan.collect_env_steps, initial=min(self.counters.env_steps, plan.collect_env_steps),
                           desc="collect B_warm", unit="chunk", disable=self.quiet) as bar:
-                    while self.counters.env_steps < c.warmup_env_steps:
+                    while self.counters.env_steps < plan.collect_env_steps:
                         before = self.counters.env_steps
                         result = self.run_episode(use_actor=False)
                         self._log({"phase": "collect", **result})
@@ -194,15 +219,16 @@ class Stage2Run:
                 self.counters.phase = "warmup"
                 self._save()
             if self.counters.phase == "warmup":
-                with tqdm(total=c.warmup_steps, initial=self.counters.warmup_step, desc="offline warmup",
+                critic, actor = {}, {}
+                with tqdm(total=plan.warmup_steps, initial=self.counters.warmup_step, desc="offline warmup",
                           unit="step", disable=self.quiet) as bar:
-                    while self.counters.warmup_step < c.warmup_steps:
-                        for _ in range(c.warmup_updates):
+                    while self.counters.warmup_step < plan.warmup_steps:
+                        for _ in range(plan.warmup_updates):
                             critic = self.agent.critic_update(self._batch())
-                            actor = self.agent.warmup_actor_update(self._batch())
+                            actor = self.agent.warmup_actor_update(self._batch(self.agent.warmup_actor_source))
                         self.counters.warmup_step += 1
                         bar.update(1)
-                        if self.counters.warmup_step % 500 == 0 or self.counters.warmup_step == c.warmup_steps:
+                        if self.counters.warmup_step % 500 == 0 or self.counters.warmup_step == plan.warmup_steps:
                             self._log({"phase": "warmup", "warmup_step": self.counters.warmup_step, **critic, **actor})
                             self._save()
                 self.counters.phase = "online"
@@ -218,11 +244,11 @@ class Stage2Run:
                         self.counters.online_env_steps += result["chunks"]
                         metrics: dict[str, float] = {}
                         # N x k updates after the episode, interleaved per chunk as in Algorithm 1 (lines 15-22)
-                        actor_on = self.counters.online_env_steps >= c.actor_start_env_steps
+                        actor_on = self.counters.online_env_steps >= plan.actor_start_env_steps
                         for _ in range(result["chunks"]):
-                            for _ in range(self._owed("critic_updates_owed", c.critic_updates_per_step)):
+                            for _ in range(self._owed("critic_updates_owed", plan.critic_updates_per_step)):
                                 metrics.update(self.agent.critic_update(self._batch()))
-                            for _ in range(self._owed("actor_updates_owed", c.actor_updates_per_step * actor_on)):
+                            for _ in range(self._owed("actor_updates_owed", plan.actor_updates_per_step * actor_on)):
                                 metrics.update(self.agent.actor_update(self._batch()))
                         self._log({"phase": "online", **result, **metrics})
                         bar.update(result["chunks"])
@@ -249,8 +275,8 @@ class Stage2Run:
         self.log.write(json.dumps(row) + "\n")
         self.log.flush()
 
-    def policy(self) -> ResidualPolicy:
-        return ResidualPolicy(self.base, self.agent)
+    def policy(self) -> AdaptedPolicy:
+        return AdaptedPolicy(self.base, self.agent)
 
     def _evaluate(self, episodes: int) -> dict[str, Any]:
         result = evaluate(self.policy(), self.task, episodes, self.reset, seed=EVAL_SEED_OFFSET + self.seed,
@@ -304,7 +330,8 @@ class Stage2Run:
             atomic_write_text(metrics, "".join(line + "\n" for line in lines))
 
     def plot(self) -> None:
-        plot_learning_curve(self.run_dir, f"MiDAS Stage II on {self.task}")
+        name = {"midas": "MiDAS Stage II", "dice-rl": "DICE-RL", "dsrl": "DSRL"}.get(self.config.stage2.algorithm)
+        plot_learning_curve(self.run_dir, f"{name} on {self.task}")
 
 
 def plot_learning_curve(run_dir: Path, title: str) -> None:

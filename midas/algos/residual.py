@@ -1,18 +1,15 @@
 """MiDAS Stage II agent: a residual actor and a critic ensemble on the frozen pi_base^K (Algorithm 1, lines 2-22).
 
 The agent owns networks and optimisers and exposes its updates; the shared online loop (``midas.algos.online``)
-collects data and calls them. Batches are dicts of tensors with the replay's fields:
-``embedding [B, D]``, ``base_chunk [B, C, A]``, ``chunk [B, C, A]`` (executed), ``reward``, ``discount``, ``terminal``,
-``next_embedding``, ``next_base_chunk``.
+collects data and calls them (batch fields: ``midas.algos.agent``).
 """
 
 from __future__ import annotations
 
 import copy
-from typing import Any
-
 import torch
 
+from midas.algos.agent import Agent, Decode, Schedule
 from midas.config import StageIIConfig
 from midas.errors import MidasError
 from midas.rl.losses import (DISTILLATION_LOSSES, TARGET_REDUCTIONS, critic_loss, distillation_loss, refine_elites,
@@ -20,17 +17,28 @@ from midas.rl.losses import (DISTILLATION_LOSSES, TARGET_REDUCTIONS, critic_loss
 from midas.rl.networks import CriticEnsemble, ResidualActor, polyak_update
 
 
-class ResidualAgent:
+class ResidualAgent(Agent):
     def __init__(self, embed_dim: int, chunk_shape: tuple[int, int], config: StageIIConfig, gamma: float = 0.999):
         if config.distillation not in DISTILLATION_LOSSES:
             raise MidasError(f"stage2.distillation is {config.distillation!r}: expected one of {DISTILLATION_LOSSES}.")
         if config.target_reduction not in TARGET_REDUCTIONS:
             raise MidasError(f"stage2.target_reduction is {config.target_reduction!r}: expected one of"
                              f" {TARGET_REDUCTIONS}.")
+        if config.residual_scale < 0:
+            raise MidasError(f"stage2.residual_scale is {config.residual_scale}: expected 0 (predict the executed chunk)"
+                             " or a positive scale (additive residual).")
+        if config.residual_scale and config.distillation == "nll":
+            raise MidasError("stage2.distillation=nll needs the executed-chunk actor: expected stage2.residual_scale=0.")
+        if config.collect_noise_std < 0:
+            raise MidasError(f"stage2.collect_noise_std is {config.collect_noise_std}: expected a std >= 0.")
         self.config, self.chunk_shape, self.gamma = config, tuple(chunk_shape), gamma
+        self.grad_clip = config.grad_clip
+        self.schedule = Schedule(config.warmup_env_steps, config.warmup_steps, config.warmup_updates,
+                                 config.critic_updates_per_step, config.actor_updates_per_step,
+                                 config.actor_start_env_steps)
         values = chunk_shape[0] * chunk_shape[1]
         self.actor = ResidualActor(embed_dim, values, config.bottleneck_dim, config.hidden, config.use_base_action,
-                                   config.actor_init_std)
+                                   config.actor_init_std, config.residual_scale or None)
         self.critics = CriticEnsemble(embed_dim, values, config.num_critics, config.bottleneck_dim, config.hidden,
                                       config.critic_layer_norm)
         self.target_critics = copy.deepcopy(self.critics).requires_grad_(False)
@@ -39,23 +47,16 @@ class ResidualAgent:
 
     # -- acting --------------------------------------------------------------------------------------------------------
     @torch.no_grad()
-    def act(self, embedding: torch.Tensor, base_chunk: torch.Tensor, deterministic: bool = False,
-            generator: torch.Generator | None = None) -> torch.Tensor:
-        """Executed chunks [B, C, A]: a sample of pi_res (training) or tanh(mu) (evaluation)."""
+    def act(self, embedding: torch.Tensor, base_chunk: torch.Tensor, base_noise: torch.Tensor | None = None,
+            decode: Decode | None = None, deterministic: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """Executed chunks [B, C, A]: a sample of pi_res (training) or tanh(mu) (evaluation); and the base noise."""
         if deterministic:
             flat = self.actor.mean_action(embedding, base_chunk)
         else:
-            flat = self.actor.sample(embedding, base_chunk, 1, generator)[:, 0]
-        return flat.view(-1, *self.chunk_shape)
+            flat = self.actor.sample(embedding, base_chunk, 1)[:, 0]
+        return flat.view(-1, *self.chunk_shape), base_noise
 
     # -- updates -------------------------------------------------------------------------------------------------------
-    def _step(self, optimizer: torch.optim.Optimizer, params, loss: torch.Tensor) -> float:
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        norm = torch.nn.utils.clip_grad_norm_(params, self.config.grad_clip)
-        optimizer.step()
-        return float(norm)
-
     def critic_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         """TD on the chunked MDP with a' ~ pi_res(. | s', a'_base), then Polyak on the targets."""
         with torch.no_grad():
@@ -85,9 +86,14 @@ class ResidualAgent:
         refined, q_before, q_after = refine_elites(self.critics, batch["embedding"], candidates, c.elites,
                                                    c.parl_steps, c.parl_step_size)
         loss = distillation_loss(self.actor, batch["embedding"], batch["base_chunk"], refined, c.distillation)
+        metrics = {"actor_loss": loss.item(), "elite_q_before": q_before.mean().item(),
+                   "elite_q_after": q_after.mean().item()}
+        if c.success_bc_weight:
+            bc = success_bc_loss(self.actor, batch)
+            loss = loss + c.success_bc_weight * bc
+            metrics["success_bc_loss"] = bc.item()
         self._step(self.actor_optimizer, self.actor.parameters(), loss)
-        return {"actor_loss": loss.item(), "elite_q_before": q_before.mean().item(),
-                "elite_q_after": q_after.mean().item()}
+        return metrics
 
     # -- state ---------------------------------------------------------------------------------------------------------
     def modules(self) -> dict[str, torch.nn.Module]:
@@ -96,9 +102,9 @@ class ResidualAgent:
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {"actor_optimizer": self.actor_optimizer, "critic_optimizer": self.critic_optimizer}
 
-    def tensors(self) -> dict[str, torch.Tensor]:
-        return {f"{name}.{k}": v for name, m in self.modules().items() for k, v in m.state_dict().items()}
 
-    def load_tensors(self, tensors: dict[str, Any]) -> None:
-        for name, module in self.modules().items():
-            module.load_state_dict({k[len(name) + 1:]: v for k, v in tensors.items() if k.startswith(name + ".")})
+def success_bc_loss(actor: ResidualActor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    """Squared error of the actor's mean chunk to the executed chunk, over the batch rows drawn from B_succ (0 if none)."""
+    rows = batch["from_success"]
+    error = (actor.mean_action(batch["embedding"], batch["base_chunk"]) - batch["chunk"].flatten(1)).pow(2).mean(-1)
+    return (error * rows).sum() / rows.sum().clamp(min=1.0)

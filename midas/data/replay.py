@@ -63,6 +63,17 @@ def episode_to_chunks(episode: Episode, env_config: EnvConfig) -> dict[str, np.n
     }
 
 
+def returns_to_go(reward: np.ndarray, discount: np.ndarray) -> np.ndarray:
+    """Discounted return from each chunk of one episode to its end, G_t = r_t + discount_t G_{t+1} (0 after the last
+    chunk: a success ends the episode; a truncated episode's return is what was observed)."""
+    out = np.zeros(len(reward), dtype=np.float32)
+    running = 0.0
+    for t in range(len(reward) - 1, -1, -1):
+        running = float(reward[t]) + float(discount[t]) * running
+        out[t] = running
+    return out
+
+
 class TransitionBuffer:
     """A ring buffer of transitions stored as one numpy array per field, grown on demand up to ``capacity``."""
 
@@ -153,17 +164,28 @@ class SuccessBalancedReplay:
         if succeeded:
             self.success.add(transitions)
 
-    def split(self, batch_size: int) -> tuple[int, int]:
-        """(from B, from B_succ) for one batch: round(rho_succ * batch) from B_succ once it holds its minimum size."""
-        if len(self.success) < max(1, self.config.success_min_size):
+    def split(self, batch_size: int, success_ratio: float | None = None) -> tuple[int, int]:
+        """(from B, from B_succ) for one batch: round(rho_succ * batch) from B_succ once it holds its minimum size.
+
+        A given ``success_ratio`` replaces rho_succ and the minimum size (DICE-RL's scheduled offline fraction); an
+        empty B_succ, or an empty B, gives everything to the other buffer.
+        """
+        if success_ratio is None:
+            if len(self.success) < max(1, self.config.success_min_size):
+                return batch_size, 0
+            success_ratio = self.config.success_ratio
+        if len(self.success) == 0:
             return batch_size, 0
-        n_success = int(np.floor(self.config.success_ratio * batch_size + 0.5))
+        if len(self.main) == 0:
+            return 0, batch_size
+        n_success = int(np.floor(success_ratio * batch_size + 0.5))
         return batch_size - n_success, n_success
 
-    def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    def sample(self, batch_size: int, rng: np.random.Generator,
+               success_ratio: float | None = None) -> dict[str, np.ndarray]:
         """A success-balanced batch; ``from_success`` marks the rows drawn from B_succ."""
-        n_main, n_success = self.split(batch_size)
-        parts = [self.main.sample(n_main, rng)]
+        n_main, n_success = self.split(batch_size, success_ratio)
+        parts = [self.main.sample(n_main, rng)] if n_main else []
         if n_success:
             parts.append(self.success.sample(n_success, rng))
         batch = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}

@@ -30,9 +30,9 @@ def td_target(reward: torch.Tensor, discount: torch.Tensor, terminal: torch.Tens
 
 
 def critic_loss(critics: CriticEnsemble, embedding: torch.Tensor, chunk: torch.Tensor,
-                target: torch.Tensor) -> torch.Tensor:
+                target: torch.Tensor, context: torch.Tensor | None = None) -> torch.Tensor:
     """Sum over the J critics of the mean squared TD error (each critic regresses the same target)."""
-    q = critics(embedding, chunk.flatten(1)[:, None])[..., 0]  # [J, B]
+    q = critics(embedding, chunk.flatten(1)[:, None], context)[..., 0]  # [J, B]
     return F.mse_loss(q, target.detach()[None].expand_as(q), reduction="none").mean(dim=1).sum()
 
 

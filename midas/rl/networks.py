@@ -3,8 +3,9 @@
 - ``Bottleneck``: linear -> LayerNorm -> tanh, from the frozen embedding [B, D] to the 200-d latent state.
 - ``ResidualActor``: a 3x512 ReLU MLP on [bottleneck(embedding), flattened base chunk] with mean and log-std heads; a
   tanh-squashed diagonal Gaussian over the flattened *executed* chunk (it predicts a_exec, not an offset).
+  With ``residual_scale`` set it is the additive ablation instead: a_exec = clip(a_base + scale * tanh(u), -1, 1).
 - ``CriticEnsemble``: J Q-networks (3x512 ReLU) on [bottleneck(embedding), executed chunk]; the base chunk is not an
-  input. The J networks are one set of batched weights ([J, in, out], ``torch.baddbmm``) so that one fused Adam step
+  input (DICE-RL's critics take it as ``context``). The J networks are one set of batched weights ([J, in, out], ``torch.baddbmm``) so that one fused Adam step
   updates all of them (PLATFORM_NOTES: 21 ms against 41 ms for a loop of modules).
 
 The actor and the critic ensemble each own a bottleneck: the actor's is trained by the actor's losses (warmup regression,
@@ -24,12 +25,17 @@ ATANH_CLIP = 1 - 1e-6
 
 
 class Bottleneck(nn.Module):
+    """linear -> LayerNorm -> tanh; ``out_dim`` 0 passes the embedding through unchanged (DSRL's networks)."""
+
     def __init__(self, in_dim: int, out_dim: int):
         super().__init__()
-        self.linear = nn.Linear(in_dim, out_dim)
-        self.norm = nn.LayerNorm(out_dim)
+        self.out_dim = out_dim or in_dim
+        self.linear = nn.Linear(in_dim, out_dim) if out_dim else None
+        self.norm = nn.LayerNorm(out_dim) if out_dim else None
 
     def forward(self, embedding: torch.Tensor) -> torch.Tensor:
+        if self.linear is None:
+            return embedding
         return torch.tanh(self.norm(self.linear(embedding)))
 
 
@@ -46,11 +52,12 @@ class ResidualActor(nn.Module):
     """pi_res(. | s, a_base) = tanh(N(mu(s, a_base), sigma^2(s, a_base))) over the flattened executed chunk (eq. 1)."""
 
     def __init__(self, embed_dim: int, chunk_values: int, bottleneck_dim: int = 200,
-                 hidden: tuple[int, ...] = (512, 512, 512), use_base_action: bool = True, init_std: float = 0.1):
+                 hidden: tuple[int, ...] = (512, 512, 512), use_base_action: bool = True, init_std: float = 0.1,
+                 residual_scale: float | None = None):
         super().__init__()
-        self.chunk_values, self.use_base_action = chunk_values, use_base_action
+        self.chunk_values, self.use_base_action, self.residual_scale = chunk_values, use_base_action, residual_scale
         self.bottleneck = Bottleneck(embed_dim, bottleneck_dim)
-        self.trunk = mlp(bottleneck_dim + (chunk_values if use_base_action else 0), hidden[:-1], hidden[-1])
+        self.trunk = mlp(self.bottleneck.out_dim + (chunk_values if use_base_action else 0), hidden[:-1], hidden[-1])
         self.mean = nn.Linear(hidden[-1], chunk_values)
         self.log_std = nn.Linear(hidden[-1], chunk_values)
         # Start with a narrow, state-independent spread: warmup trains only the mean, so the initial std is what online
@@ -67,19 +74,35 @@ class ResidualActor(nn.Module):
         log_std = self.log_std(h).clamp(LOG_STD_MIN, LOG_STD_MAX)
         return self.mean(h), log_std.exp()
 
-    def sample(self, embedding: torch.Tensor, base_chunk: torch.Tensor, n: int = 1,
-               generator: torch.Generator | None = None) -> torch.Tensor:
-        """``n`` executed chunks per state: [B, n, C*A] in (-1, 1)."""
+    def compose(self, squashed: torch.Tensor, base_chunk: torch.Tensor) -> torch.Tensor:
+        """The executed chunk from tanh(u) [B, K, C*A]: tanh(u) itself, or clip(a_base + scale * tanh(u)) (additive)."""
+        if self.residual_scale is None:
+            return squashed
+        return (base_chunk.flatten(1)[:, None] + self.residual_scale * squashed).clamp(-1.0, 1.0)
+
+    def sample_squashed(self, embedding: torch.Tensor, base_chunk: torch.Tensor, n: int = 1,
+                        generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``n`` reparameterised draws per state: (tanh(u) [B, n, C*A], log-probability of tanh(u) [B, n])."""
         mu, std = self.distribution(embedding, base_chunk)
         eps = torch.randn((mu.shape[0], n, mu.shape[1]), generator=generator)
-        return torch.tanh(mu[:, None] + std[:, None] * eps)
+        squashed = torch.tanh(mu[:, None] + std[:, None] * eps)
+        normal = -0.5 * eps.pow(2) - std.log()[:, None] - 0.5 * math.log(2 * math.pi)
+        log_prob = (normal - torch.log1p(-squashed.pow(2).clamp(max=ATANH_CLIP))).sum(-1)
+        return squashed, log_prob
+
+    def sample(self, embedding: torch.Tensor, base_chunk: torch.Tensor, n: int = 1,
+               generator: torch.Generator | None = None) -> torch.Tensor:
+        """``n`` executed chunks per state: [B, n, C*A] in [-1, 1]."""
+        return self.compose(self.sample_squashed(embedding, base_chunk, n, generator)[0], base_chunk)
 
     def mean_action(self, embedding: torch.Tensor, base_chunk: torch.Tensor) -> torch.Tensor:
-        """tanh(mu): the deterministic executed chunk [B, C*A]."""
-        return torch.tanh(self.distribution(embedding, base_chunk)[0])
+        """The deterministic executed chunk [B, C*A] (tanh(mu), composed with the base chunk if additive)."""
+        return self.compose(torch.tanh(self.distribution(embedding, base_chunk)[0])[:, None], base_chunk)[:, 0]
 
     def log_prob(self, embedding: torch.Tensor, base_chunk: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """log pi(action | s, a_base) of executed chunks [B, K, C*A] (K candidates per state): [B, K]."""
+        if self.residual_scale is not None:
+            raise ValueError("log_prob of an additive residual actor is not defined where the clip is active.")
         mu, std = self.distribution(embedding, base_chunk)
         action = action.clamp(-ATANH_CLIP, ATANH_CLIP)
         pre = torch.atanh(action)
@@ -91,11 +114,11 @@ class CriticEnsemble(nn.Module):
     """J Q-networks as batched weights: ``forward(embedding [B, D], chunk [B, K, C*A]) -> Q [J, B, K]``."""
 
     def __init__(self, embed_dim: int, chunk_values: int, num_critics: int = 10, bottleneck_dim: int = 200,
-                 hidden: tuple[int, ...] = (512, 512, 512), layer_norm: bool = False):
+                 hidden: tuple[int, ...] = (512, 512, 512), layer_norm: bool = False, context_dim: int = 0):
         super().__init__()
-        self.num_critics, self.layer_norm = num_critics, layer_norm
+        self.num_critics, self.layer_norm, self.context_dim = num_critics, layer_norm, context_dim
         self.bottleneck = Bottleneck(embed_dim, bottleneck_dim)
-        sizes = [bottleneck_dim + chunk_values, *hidden, 1]
+        sizes = [self.bottleneck.out_dim + context_dim + chunk_values, *hidden, 1]
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
         for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
@@ -108,9 +131,13 @@ class CriticEnsemble(nn.Module):
         self.norm_scales = nn.ParameterList([nn.Parameter(torch.ones(num_critics, 1, h)) for h in widths])
         self.norm_shifts = nn.ParameterList([nn.Parameter(torch.zeros(num_critics, 1, h)) for h in widths])
 
-    def forward(self, embedding: torch.Tensor, chunk: torch.Tensor) -> torch.Tensor:
+    def forward(self, embedding: torch.Tensor, chunk: torch.Tensor, context: torch.Tensor | None = None) -> torch.Tensor:
+        """``context`` [B, E] (DICE-RL: the flattened base chunk) joins the state when the ensemble has ``context_dim``."""
         b, k, _ = chunk.shape
-        state = self.bottleneck(embedding)[:, None].expand(b, k, -1)
+        state = self.bottleneck(embedding)
+        if self.context_dim:
+            state = torch.cat([state, context.flatten(1)], dim=-1)
+        state = state[:, None].expand(b, k, -1)
         x = torch.cat([state, chunk], dim=-1).reshape(1, b * k, -1).expand(self.num_critics, -1, -1)
         for i, (w, bias) in enumerate(zip(self.weights, self.biases)):
             x = torch.baddbmm(bias, x, w)

@@ -1,0 +1,100 @@
+"""What the shared Stage II loop (``midas.algos.online``) needs from an algorithm: its schedule, how it acts, and
+its updates. MiDAS (``residual``), DICE-RL (``dice_rl``) and DSRL (``dsrl``) differ only here.
+
+Batches are dicts of float tensors with the replay's fields: ``embedding [B, D]``, ``base_chunk [B, C, A]``,
+``chunk [B, C, A]`` (executed), ``noise [B, C, A]`` (the flow noise the executed chunk was decoded from), ``reward``,
+``discount``, ``terminal``, ``mc_return``, ``from_success`` (1 for rows drawn from B_succ), ``next_embedding``,
+``next_base_chunk``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import torch
+
+Decode = Callable[[torch.Tensor], torch.Tensor]  # flow noise [B, C, A] -> pi_base^K's chunk from it [B, C, A]
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """The phases of a run as an algorithm sizes them (the online budget and evaluations are the run's)."""
+
+    collect_env_steps: int  # chunks of pi_base^K rollouts before any update
+    warmup_steps: int  # offline steps after collection, each ``warmup_updates`` critic and actor updates
+    warmup_updates: int
+    critic_updates_per_step: float  # online, per chunked env step
+    actor_updates_per_step: float
+    actor_start_env_steps: int = 0  # online chunks before the first actor update
+
+
+class Agent:
+    """Networks, optimisers and updates of one algorithm; subclasses set the class flags and implement the methods."""
+
+    schedule: Schedule
+    uses_demos = True
+    """The K demonstrations seed the replay (DSRL's noise-space replay cannot hold them: their noise is unknown)."""
+    demos_in_main = True
+    """Demonstrations go to B as well as to B_succ (DICE-RL keeps them only in its offline buffer)."""
+    grow_success_buffer = True
+    """Successful online episodes join B_succ (DICE-RL's offline buffer stays the demonstrations)."""
+    warmup_actor_source = "mixed"
+    """Where warmup actor batches come from: "mixed" (the success-balanced batch) or "success" (B_succ alone)."""
+    grad_clip = 1.0
+
+    def success_ratio(self, online_env_steps: int) -> float | None:
+        """The fraction of a batch from B_succ, or None for the replay's configured success balancing."""
+        return None
+
+    def act(self, embedding: torch.Tensor, base_chunk: torch.Tensor, base_noise: torch.Tensor, decode: Decode,
+            deterministic: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """(executed chunks [B, C, A], the noise they were decoded from [B, C, A])."""
+        raise NotImplementedError
+
+    def critic_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        raise NotImplementedError
+
+    def warmup_actor_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        raise NotImplementedError
+
+    def actor_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        raise NotImplementedError
+
+    def modules(self) -> dict[str, torch.nn.Module]:
+        raise NotImplementedError
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        raise NotImplementedError
+
+    # -- shared ---------------------------------------------------------------------------------------------------------
+    def _step(self, optimizer: torch.optim.Optimizer, params, loss: torch.Tensor) -> float:
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        norm = torch.nn.utils.clip_grad_norm_(params, self.grad_clip)
+        optimizer.step()
+        return float(norm)
+
+    def tensors(self) -> dict[str, torch.Tensor]:
+        return {f"{name}.{k}": v for name, m in self.modules().items() for k, v in m.state_dict().items()}
+
+    def load_tensors(self, tensors: dict[str, Any]) -> None:
+        for name, module in self.modules().items():
+            module.load_state_dict({k[len(name) + 1:]: v for k, v in tensors.items() if k.startswith(name + ".")})
+
+
+def make_agent(config, embed_dim: int, chunk_shape: tuple[int, int]) -> Agent:
+    """The agent that ``config.stage2.algorithm`` names."""
+    from midas.algos.dice_rl import DiceRLAgent
+    from midas.algos.dsrl import DSRLAgent
+    from midas.algos.residual import ResidualAgent
+    from midas.errors import MidasError
+
+    name = config.stage2.algorithm
+    if name == "midas":
+        return ResidualAgent(embed_dim, chunk_shape, config.stage2, config.env.gamma)
+    if name == "dice-rl":
+        return DiceRLAgent(embed_dim, chunk_shape, config.dice_rl)
+    if name == "dsrl":
+        return DSRLAgent(embed_dim, chunk_shape, config.dsrl)
+    raise MidasError(f"stage2.algorithm is {name!r}: expected one of 'midas', 'dice-rl', 'dsrl'.")

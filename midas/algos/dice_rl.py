@@ -1,0 +1,126 @@
+"""DICE-RL baseline (paper appendix "Baselines / DICE-RL"): an additive residual with a filtered TD3+BC-style anchor.
+
+- Actor: tanh-Gaussian delta over the flattened chunk on [bottleneck(embedding), base chunk];
+  a_exec = clip(a_base + alpha * delta, -1, 1).
+- Critics: an ensemble of 10 on [bottleneck(embedding), base chunk, executed chunk], mean-reduced, Polyak targets.
+- Critic target: r + gamma^steps (1 - terminal) mean_K mean_j Qbar_j(s', a'_k), K = 16 samples of the current actor
+  at s', no entropy term.
+- Actor loss: -mean_K Q(s, a_k) + lambda alpha^2 ||delta_k||^2 on the states where the anchor is on; it is off exactly
+  where Q(s, a_cur) >= Q(s, a_base) and Q(s, a_cur) - MC(s) <= epsilon (a_cur the actor's mean chunk, MC the data's
+  discounted return from s).
+- Data: the demonstrations are a separate, frozen offline buffer (B_succ here, never grown); B holds only rollouts.
+  Each batch takes a fraction from the offline buffer, decayed linearly from 0.5 to 0.1 over the first 500 online
+  steps. Warmup: the actor behaviour-clones the demonstrations' chunks while the critics learn by TD.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+import torch.nn.functional as F
+
+from midas.algos.agent import Agent, Decode, Schedule
+from midas.config import DiceRLConfig
+from midas.errors import MidasError
+from midas.rl.losses import critic_loss
+from midas.rl.networks import CriticEnsemble, ResidualActor, polyak_update
+
+
+def anchor_mask(q_current: torch.Tensor, q_base: torch.Tensor, mc_return: torch.Tensor,
+                threshold: float) -> torch.Tensor:
+    """1.0 where the zero-residual penalty applies, 0.0 exactly where Q(s, a_cur) >= Q(s, a_base) and
+    Q(s, a_cur) - MC <= threshold (the current action improves on the base and its value is not over-estimated)."""
+    off = (q_current >= q_base) & (q_current - mc_return <= threshold)
+    return (~off).float()
+
+
+class DiceRLAgent(Agent):
+    demos_in_main = False
+    grow_success_buffer = False
+    warmup_actor_source = "success"
+
+    def __init__(self, embed_dim: int, chunk_shape: tuple[int, int], config: DiceRLConfig):
+        if not 0 < config.residual_scale:
+            raise MidasError(f"dice_rl.residual_scale is {config.residual_scale}: expected a positive scale.")
+        if config.action_samples < 1:
+            raise MidasError(f"dice_rl.action_samples is {config.action_samples}: expected a positive integer.")
+        self.config, self.chunk_shape = config, tuple(chunk_shape)
+        self.grad_clip = config.grad_clip
+        self.schedule = Schedule(config.collect_env_steps, config.warmup_steps, config.warmup_updates,
+                                 config.critic_updates_per_step, config.actor_updates_per_step)
+        values = chunk_shape[0] * chunk_shape[1]
+        self.actor = ResidualActor(embed_dim, values, config.bottleneck_dim, config.hidden, True, config.actor_init_std,
+                                   residual_scale=config.residual_scale)
+        self.critics = CriticEnsemble(embed_dim, values, config.num_critics, config.bottleneck_dim, config.hidden,
+                                      context_dim=values)
+        self.target_critics = copy.deepcopy(self.critics).requires_grad_(False)
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr, fused=True)
+        self.critic_optimizer = torch.optim.Adam(self.critics.parameters(), lr=config.critic_lr, fused=True)
+
+    def success_ratio(self, online_env_steps: int) -> float:
+        """The offline (demonstration) fraction of a batch: linear from start to end over ``ratio_decay_steps``."""
+        c = self.config
+        progress = min(1.0, online_env_steps / c.ratio_decay_steps) if c.ratio_decay_steps > 0 else 1.0
+        return c.offline_ratio_start + progress * (c.offline_ratio_end - c.offline_ratio_start)
+
+    @torch.no_grad()
+    def act(self, embedding: torch.Tensor, base_chunk: torch.Tensor, base_noise: torch.Tensor | None = None,
+            decode: Decode | None = None, deterministic: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        if deterministic:
+            flat = self.actor.mean_action(embedding, base_chunk)
+        else:
+            flat = self.actor.sample(embedding, base_chunk, 1)[:, 0]
+        return flat.view(-1, *self.chunk_shape), base_noise
+
+    def critic_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        with torch.no_grad():
+            next_embedding, next_base = batch["next_embedding"], batch["next_base_chunk"]
+            next_chunks = self.actor.sample(next_embedding, next_base, self.config.action_samples)  # [B, K, A']
+            next_q = self.target_critics(next_embedding, next_chunks, next_base).mean(dim=2).mean(dim=0)  # [B]
+            target = batch["reward"] + batch["discount"] * (1.0 - batch["terminal"]) * next_q
+        loss = critic_loss(self.critics, batch["embedding"], batch["chunk"], target, batch["base_chunk"])
+        norm = self._step(self.critic_optimizer, self.critics.parameters(), loss)
+        polyak_update(self.target_critics, self.critics, self.config.tau)
+        return {"critic_loss": loss.item() / self.config.num_critics, "critic_grad_norm": norm,
+                "td_target": target.mean().item()}
+
+    def warmup_actor_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        """Demo BC: the actor's mean executed chunk regresses onto the demonstration's chunk."""
+        loss = F.mse_loss(self.actor.mean_action(batch["embedding"], batch["base_chunk"]), batch["chunk"].flatten(1))
+        self._step(self.actor_optimizer, self.actor.parameters(), loss)
+        return {"warmup_actor_loss": loss.item()}
+
+    def penalty_mask(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """1 where the zero-residual anchor applies; 0 where Q(s, a_cur) >= Q(s, a_base) and Q(s, a_cur) - MC <= eps."""
+        with torch.no_grad():
+            embedding, base = batch["embedding"], batch["base_chunk"]
+            current = self.actor.mean_action(embedding, base)[:, None]
+            q_current = self.critics(embedding, current, base).mean(dim=0)[:, 0]
+            q_base = self.critics(embedding, base.flatten(1)[:, None], base).mean(dim=0)[:, 0]
+        return anchor_mask(q_current, q_base, batch["mc_return"], self.config.filter_threshold)
+
+    def actor_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        c = self.config
+        embedding, base = batch["embedding"], batch["base_chunk"]
+        mask = self.penalty_mask(batch)
+        delta, _ = self.actor.sample_squashed(embedding, base, c.action_samples)  # [B, K, A']
+        chunks = self.actor.compose(delta, base)
+        for p in self.critics.parameters():
+            p.requires_grad_(False)
+        try:
+            q = self.critics(embedding, chunks, base).mean(dim=0)  # [B, K]
+        finally:
+            for p in self.critics.parameters():
+                p.requires_grad_(True)
+        penalty = c.penalty_weight * c.residual_scale ** 2 * delta.pow(2).sum(-1).mean(-1)  # [B]
+        loss = -q.mean() + (mask * penalty).mean()
+        self._step(self.actor_optimizer, self.actor.parameters(), loss)
+        return {"actor_loss": loss.item(), "actor_q": q.mean().item(), "penalty_on": mask.mean().item(),
+                "residual_norm": delta.detach().pow(2).sum(-1).sqrt().mean().item()}
+
+    def modules(self) -> dict[str, torch.nn.Module]:
+        return {"actor": self.actor, "critics": self.critics, "target_critics": self.target_critics}
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {"actor_optimizer": self.actor_optimizer, "critic_optimizer": self.critic_optimizer}

@@ -1,0 +1,155 @@
+"""The RL baselines (DSRL, DICE-RL) and the MiDAS ablations on the shared Stage II loop."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from midas.algos.dice_rl import DiceRLAgent, anchor_mask
+from midas.algos.dsrl import DSRLAgent
+from midas.algos.residual import ResidualAgent, success_bc_loss
+from midas.config import DiceRLConfig, DSRLConfig, StageIIConfig
+from midas.errors import MidasError
+from midas.rl.networks import ResidualActor
+from tests.test_stage2 import make_run, tiny_config
+
+CHUNK = (2, 2)
+TINY_DICE = DiceRLConfig(hidden=(16, 16), bottleneck_dim=8, num_critics=2, action_samples=4, collect_env_steps=10,
+                         warmup_steps=3, warmup_updates=1, critic_updates_per_step=1, actor_updates_per_step=1)
+TINY_DSRL = DSRLConfig(hidden=(16, 16), collect_env_steps=10, updates_per_step=1)
+
+
+def batch(n=5, dim=6, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return {"embedding": torch.randn(n, dim, generator=g), "next_embedding": torch.randn(n, dim, generator=g),
+            "base_chunk": torch.rand(n, *CHUNK, generator=g) - 0.5, "next_base_chunk": torch.rand(n, *CHUNK, generator=g),
+            "chunk": torch.rand(n, *CHUNK, generator=g) - 0.5, "noise": torch.randn(n, *CHUNK, generator=g),
+            "reward": -torch.ones(n), "discount": torch.full((n,), 0.9), "terminal": torch.zeros(n),
+            "mc_return": torch.full((n,), -5.0), "from_success": torch.zeros(n)}
+
+
+# -- DSRL ------------------------------------------------------------------------------------------------------------
+def test_dsrl_executes_the_base_policy_decoding_the_actors_noise():
+    agent = DSRLAgent(6, CHUNK, dataclasses.replace(TINY_DSRL, noise_magnitude=0.7))
+    decoded = []
+
+    def decode(noise):
+        decoded.append(noise.clone())
+        return 2 * noise + 1  # a stand-in base policy whose output identifies the noise it got
+
+    for deterministic in (False, True):
+        chunk, noise = agent.act(torch.randn(3, 6), torch.zeros(3, *CHUNK), torch.zeros(3, *CHUNK), decode,
+                                 deterministic)
+        torch.testing.assert_close(chunk, 2 * decoded[-1] + 1)
+        torch.testing.assert_close(noise, decoded[-1])
+        assert noise.shape == (3, *CHUNK) and noise.abs().max() <= 0.7  # the full [C, A] noise, in [-m, m]
+    assert not torch.equal(decoded[0][0, 0], decoded[0][0, 1])  # not one vector repeated across the chunk
+
+
+def test_dsrl_critic_learns_on_the_stored_noise_and_the_temperature_moves():
+    agent = DSRLAgent(6, CHUNK, dataclasses.replace(TINY_DSRL, critic_lr=1e-2))
+    data = batch() | {"terminal": torch.ones(5)}  # every target is the reward, -1
+    q = lambda: agent.critics(data["embedding"], data["noise"].flatten(1)[:, None]).mean().item()  # noqa: E731
+    assert abs(q() + 1) > 0.5
+    for _ in range(100):
+        agent.critic_update(data)
+    assert abs(q() + 1) < 0.1  # Q(s, w) at the transitions' stored noise
+    alpha = agent.temperature().item()
+    agent.actor_update(data)
+    assert agent.temperature().item() != alpha
+
+
+def test_dsrl_run_keeps_demos_out_and_stores_the_noise_of_each_chunk(tiny_base, door_unlock_demo, tmp_path):
+    config = tiny_config(algorithm="dsrl")
+    config = dataclasses.replace(config, dsrl=TINY_DSRL)
+    run = make_run(tiny_base, door_unlock_demo, tmp_path / "run", config)
+    run.train()
+    rows = run.replay.main.arrays()
+    assert len(rows["chunk"]) == 5 * run.counters.episodes  # no demonstration transitions, 5 chunks an episode
+    online = slice(len(rows["chunk"]) - 5, None)  # the last episode ran the actor
+    decoded = run.base.features(rows["state"][online], run.env.instruction, torch.from_numpy(rows["noise"][online]))[1]
+    np.testing.assert_allclose(rows["chunk"][online], decoded.numpy(), atol=1e-5)
+
+
+# -- DICE-RL ---------------------------------------------------------------------------------------------------------
+def test_dice_anchor_is_off_exactly_where_the_filter_holds():
+    q_base = torch.tensor([0.0, 0.0, 0.0, 0.0, 0.0])
+    q_current = torch.tensor([1.0, 0.0, -1.0, 1.0, 1.0])
+    mc = torch.tensor([0.9, -0.5, -5.0, 0.0, 0.5])
+    # improves & Q-MC=0.1 <= 0.5: off | equal & 0.5 <= 0.5: off | worse: on | 1.0 > 0.5: on | 0.5 <= 0.5: off
+    assert anchor_mask(q_current, q_base, mc, 0.5).tolist() == [0.0, 0.0, 1.0, 1.0, 0.0]
+
+
+def test_dice_penalty_pulls_the_residual_to_zero_only_where_the_anchor_is_on():
+    def residual_norm(agent, data):
+        delta, _ = agent.actor.sample_squashed(data["embedding"], data["base_chunk"], 16)
+        return delta.pow(2).sum(-1).mean().item()
+
+    for anchored in (True, False):
+        torch.manual_seed(0)
+        agent = DiceRLAgent(6, CHUNK, dataclasses.replace(TINY_DICE, actor_lr=1e-2, actor_init_std=0.3))
+        for p in agent.critics.parameters():
+            torch.nn.init.zeros_(p)  # a flat critic: only the penalty has a gradient
+        with torch.no_grad():
+            agent.actor.mean.bias.fill_(0.8)  # start with a large residual
+        agent.penalty_mask = lambda b, on=anchored: torch.full((len(b["reward"]),), float(on))
+        data = batch()
+        start = residual_norm(agent, data)
+        for _ in range(20):
+            agent.actor_update(data)
+        if anchored:
+            assert residual_norm(agent, data) < 0.5 * start
+        else:
+            assert residual_norm(agent, data) == pytest.approx(start, rel=0.2)
+
+
+def test_dice_critic_target_averages_k_samples_and_stops_at_success():
+    agent = DiceRLAgent(6, CHUNK, TINY_DICE)
+    data = batch() | {"terminal": torch.ones(5), "reward": torch.zeros(5)}
+    assert agent.critic_update(data)["td_target"] == 0.0
+    executed = agent.actor.sample(data["embedding"], data["base_chunk"], 200)
+    gap = (executed - data["base_chunk"].flatten(1)[:, None]).abs().max()
+    assert gap <= TINY_DICE.residual_scale + 1e-6  # a_exec = clip(a_base + alpha delta): within alpha of the base
+
+
+def test_dice_offline_fraction_decays_linearly():
+    agent = DiceRLAgent(6, CHUNK, TINY_DICE)
+    assert [round(agent.success_ratio(s), 3) for s in (0, 250, 500, 5000)] == [0.5, 0.3, 0.1, 0.1]
+
+
+def test_dice_run_keeps_the_demos_as_a_frozen_offline_buffer(tiny_base, door_unlock_demo, tmp_path):
+    config = dataclasses.replace(tiny_config(algorithm="dice-rl"), dice_rl=TINY_DICE)
+    run = make_run(tiny_base, door_unlock_demo, tmp_path / "run", config)
+    run.train()
+    demo_chunks = -(-door_unlock_demo.length // 10)
+    assert len(run.replay.success) == demo_chunks  # never grown
+    assert len(run.replay.main) == 5 * run.counters.episodes  # rollouts only
+    rows = run.replay.main.arrays()
+    assert np.all(rows["mc_return"] <= 0) and np.all(rows["mc_return"] >= -5)  # -1 per chunk, 5 chunks, discounted
+
+
+# -- MiDAS ablations -------------------------------------------------------------------------------------------------
+def test_additive_residual_stays_within_its_bound_of_the_base_chunk():
+    actor = ResidualActor(6, 4, bottleneck_dim=8, hidden=(16, 16), init_std=2.0, residual_scale=0.25)
+    base = torch.rand(7, *CHUNK) * 2 - 1
+    executed = actor.sample(torch.randn(7, 6), base, 50)
+    assert (executed - base.flatten(1)[:, None]).abs().max() <= 0.25 + 1e-6
+    assert executed.abs().max() <= 1.0
+    with pytest.raises(MidasError, match="nll"):
+        ResidualAgent(6, CHUNK, StageIIConfig(residual_scale=0.5, distillation="nll"))
+
+
+def test_success_bc_penalty_counts_only_rows_from_the_success_buffer():
+    agent = ResidualAgent(6, CHUNK, StageIIConfig(bottleneck_dim=8, hidden=(16, 16), num_critics=2))
+    data = batch()
+    assert success_bc_loss(agent.actor, data).item() == 0.0  # no row from B_succ
+    data["from_success"][:2] = 1.0
+    mean = agent.actor.mean_action(data["embedding"], data["base_chunk"])
+    expected = (mean[:2] - data["chunk"][:2].flatten(1)).pow(2).mean()
+    torch.testing.assert_close(success_bc_loss(agent.actor, data), expected)
+
+
+def test_unknown_algorithm_is_refused(tiny_base, door_unlock_demo, tmp_path):
+    with pytest.raises(MidasError, match="algorithm"):
+        make_run(tiny_base, door_unlock_demo, tmp_path / "run", tiny_config(algorithm="ppo"))
