@@ -7,13 +7,21 @@ collects data and calls them (batch fields: ``midas.algos.agent``).
 from __future__ import annotations
 
 import copy
+
 import torch
 
 from midas.algos.agent import Agent, Decode, Schedule
 from midas.config import StageIIConfig
 from midas.errors import MidasError
-from midas.rl.losses import (DISTILLATION_LOSSES, TARGET_REDUCTIONS, critic_loss, distillation_loss, refine_elites,
-                             td_target, warmup_actor_loss)
+from midas.rl.losses import (
+    DISTILLATION_LOSSES,
+    TARGET_REDUCTIONS,
+    critic_loss,
+    distillation_loss,
+    refine_elites,
+    td_target,
+    warmup_actor_loss,
+)
 from midas.rl.networks import CriticEnsemble, ResidualActor, polyak_update
 
 
