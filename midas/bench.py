@@ -6,7 +6,8 @@ columns differ only in the method. Each step is a ``midas`` CLI call with its lo
     RUNS/TASK/sSEED/demos              midas demos --num K --seed SEED
     RUNS/TASK/sSEED/stage1             midas bc (pi_base^K)
     RUNS/TASK/sSEED/METHOD.eval.json   zero-shot and bc: midas eval (50 episodes, seed 1000 + SEED)
-    RUNS/TASK/sSEED/METHOD/            RL methods: midas rl run folder (final_eval.json, metrics.jsonl)
+    RUNS/TASK/sSEED/METHOD/            RL methods: midas rl run folder (final_eval.json, metrics.jsonl);
+                                       filtered-bc: midas filtered-bc run folder (the same two files)
 
 A finished step is skipped and an interrupted RL run continues with ``--resume``, so running the same bench again
 completes it. ``aggregate`` writes ``table.md`` (rows tasks and their average, columns methods, mean +- std over seeds,
@@ -53,7 +54,7 @@ class Method:
     """One column of the table: an evaluation of a fixed policy, or a Stage II run with config overrides."""
 
     description: str
-    kind: str  # "eval" (no training) or "rl" (a midas rl run)
+    kind: str  # "eval" (no training), "rl" (a midas rl run) or "filtered-bc" (a midas filtered-bc run)
     policy: str = "stage1"  # "stage1" (pi_base^K) or "generalist" (the base checkpoint, no Stage I)
     overrides: tuple[str, ...] = field(default=())
 
@@ -67,6 +68,15 @@ METHODS: dict[str, Method] = {
                                       overrides=("replay.success_ratio=0",)),
     "midas-no-base-action": Method("ablation: the actor does not see the base chunk", "rl",
                                    overrides=("stage2.use_base_action=false",)),
+    "midas-persistent-bc": Method("ablation: a success-only BC penalty on every PA-RL update (weight 1)", "rl",
+                                  overrides=("stage2.success_bc_weight=1.0",)),
+    "midas-additive": Method("ablation: a bounded additive residual, clip(a_base + 0.5 tanh(u))", "rl",
+                             overrides=("stage2.residual_scale=0.5",)),
+    "dice-rl": Method("baseline: DICE-RL, additive residual with a filtered zero-residual penalty", "rl",
+                      overrides=("stage2.algorithm=dice-rl",)),
+    "dsrl": Method("baseline: DSRL, SAC in pi_base^K's initial-noise space", "rl", overrides=("stage2.algorithm=dsrl",)),
+    "filtered-bc": Method("baseline: rounds of rollouts, successes kept cumulatively, Stage I retrained on them",
+                          "filtered-bc"),
 }
 
 
@@ -160,14 +170,14 @@ class Bench:
                 self._midas(args, folder / f"{method}.log")
             commands.append(["midas", *args])
         else:
-            run_dir = folder / method
+            run_dir, command = folder / method, "rl" if spec.kind == "rl" else "filtered-bc"
             sets = [*c.overrides, *spec.overrides, f"stage2.eval_episodes={c.episodes}"]
-            args = ["rl", "--task", task, "--demos", str(folder / "demos"), "--reset", c.reset, "--seed", str(seed),
-                    "--preset", c.preset, "--out", str(run_dir), "--quiet"]
+            args = [command, "--task", task, "--demos", str(folder / "demos"), "--reset", c.reset,
+                    "--seed", str(seed), "--preset", c.preset, "--out", str(run_dir), "--quiet"]
             args += ["--base", policy] if policy else []
             args += [item for s in sets for item in ("--set", s)]
             if not result.exists():
-                resume = ["rl", "--resume", str(run_dir), "--quiet"]
+                resume = [command, "--resume", str(run_dir), "--quiet"]
                 self._midas(resume if (run_dir / "run.json").exists() else args, folder / f"{method}.log")
             commands.append(["midas", *args])
         return record(task, method, seed, result, commands)
@@ -226,7 +236,7 @@ def record(task: str, method: str, seed: int, result: Path, commands: list[list[
            "episodes": data["episodes"], "ci95": data.get("ci95"), "mean_length": data.get("mean_length"),
            "commands": [" ".join(c) for c in commands]}
     metrics = result.parent / "metrics.jsonl"
-    if METHODS[method].kind == "rl" and metrics.exists():
+    if METHODS[method].kind != "eval" and metrics.exists():
         rows = [json.loads(line) for line in metrics.read_text().splitlines() if line]
         rec["curve"] = [{"env_steps": r["env_steps"], "primitive_steps": r["primitive_steps"],
                          "success_rate": r["success_rate"]} for r in rows if r.get("phase") == "eval"]

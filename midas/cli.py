@@ -280,11 +280,27 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_filtered_bc(args: argparse.Namespace) -> int:
+    from midas.algos.filtered_bc import FilteredBCRun
+    from midas.data.episodes import read_episodes
+    from midas.envs.resets import parse_reset
+
+    if not args.resume and (not args.demos or not args.base):
+        raise MidasError("--base and --demos are required: expected pi_base^K (a midas bc folder) and its demos.")
+    _resume_args(args, "filtered-bc")
+    run = FilteredBCRun(args.base, args.task, parse_reset(args.reset, args.task), read_episodes(args.demos),
+                        _config(args.preset, args.set), Path(args.out), args.seed, quiet=args.quiet)
+    result = run.train()
+    print(f"{args.task}: Filtered BC success {100 * result['success_rate']:.1f} % over {result['episodes']} episodes"
+          f" (95 % CI {100 * result['ci95'][0]:.1f}-{100 * result['ci95'][1]:.1f}); run folder {args.out}")
+    return 0
+
+
 # -- midas bench --------------------------------------------------------------------------------------------------------
 def _seeds(text: str) -> list[int]:
-    """``3`` means seeds 0, 1, 2; ``0,4`` lists them."""
+    """``3`` means seeds 0, 1, 2; ``0,4`` lists them (``2,`` is seed 2 alone)."""
     try:
-        return list(range(int(text))) if "," not in text else [int(s) for s in text.split(",")]
+        return list(range(int(text))) if "," not in text else [int(s) for s in text.split(",") if s.strip()]
     except ValueError:
         raise MidasError(f"--seeds {text!r} is not a count or a comma-separated list of integers.") from None
 
@@ -329,6 +345,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 # -- parser -------------------------------------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
+    from midas.bench import METHODS as BENCH_METHODS
+
     parser = argparse.ArgumentParser(
         prog="midas", description="MiDAS: adapt generalist robot policies to new tasks from minimal data.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -389,11 +407,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_bc)
 
-    for name, helptext in (("rl", "Stage II: MiDAS residual RL on a given pi_base^K (resumable)"),
-                           ("adapt", "demos, Stage I, Stage II and final evaluation in one run folder (resumable)")):
+    for name, helptext in (("rl", "Stage II: MiDAS residual RL on a given pi_base^K (resumable); DICE-RL and DSRL"
+                                  " with --set stage2.algorithm=dice-rl|dsrl"),
+                           ("adapt", "demos, Stage I, Stage II and final evaluation in one run folder (resumable)"),
+                           ("filtered-bc", "baseline: rounds of rollouts of pi_base^K, successes kept, Stage I"
+                                           " retrained on them (resumable)")):
         p = sub.add_parser(name, help=helptext, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
         p.add_argument("--task", default=None, help="Meta-World task name (required unless --resume)")
-        if name == "rl":
+        if name == "filtered-bc":
+            p.add_argument("--base", default=None, help="pi_base^K: a midas bc run or policy folder")
+            p.add_argument("--demos", default=None, help="the K demonstrations pi_base^K was cloned on")
+        elif name == "rl":
             p.add_argument("--base", default=None, help="pi_base^K: a midas bc run or policy folder (default: the"
                            " shipped generalist, i.e. the no-Stage-I ablation)")
             p.add_argument("--demos", default=None, help="the K demonstrations (dataset folder from midas demos)")
@@ -408,15 +432,14 @@ def build_parser() -> argparse.ArgumentParser:
                        help="override one config value (repeatable), e.g. --set stage2.online_env_steps=2000")
         p.add_argument("--seed", type=int, default=0)
         p.add_argument("--quiet", action="store_true", help="no progress bars")
-        p.set_defaults(func=cmd_rl if name == "rl" else cmd_adapt)
+        p.set_defaults(func={"rl": cmd_rl, "adapt": cmd_adapt, "filtered-bc": cmd_filtered_bc}[name])
 
     p = sub.add_parser("bench", help="a resumable grid of tasks x methods x seeds, aggregated into side-by-side tables",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--tasks", default="ML45-test", help="split or comma-separated tasks")
     p.add_argument("--methods", default="zero-shot,bc,midas",
-                   help="comma-separated methods: zero-shot, bc, midas, midas-no-stage1, midas-no-success-buffer,"
-                   " midas-no-base-action")
-    p.add_argument("--seeds", default="3", help="number of seeds (0..N-1) or a comma-separated list")
+                   help="comma-separated methods: " + ", ".join(BENCH_METHODS))
+    p.add_argument("--seeds", default="3", help="number of seeds (0..N-1) or a comma-separated list ('2,' = seed 2)")
     p.add_argument("--out", required=True, help="results folder: table.md, curves/, results.json, runs/")
     p.add_argument("--runs", default=None, help="run folders (default: runs/bench/NAME-OF-OUT; not for git)")
     p.add_argument("--num-demos", type=int, default=1, help="K demonstrations per (task, seed)")

@@ -17,6 +17,7 @@ import torch
 from tqdm import tqdm
 
 from midas.config import EnvConfig
+from midas.data.episodes import Episode
 from midas.envs.experts import episode_seed
 from midas.envs.metaworld_env import ChunkedMetaWorldEnv
 from midas.envs.resets import ResetDistribution, parse_reset
@@ -58,8 +59,11 @@ class EvalResult:
 
 def evaluate(policy, task: str, episodes: int = 50, reset: ResetDistribution | str = "full", seed: int = 0,
              env_config: EnvConfig | None = None, instruction: str | None = None, num_envs: int = 10,
-             quiet: bool = False) -> EvalResult:
-    """Run ``episodes`` episodes of ``policy`` (anything with ``sample(obs, noise)``) on ``task``."""
+             quiet: bool = False, record: list[Episode] | None = None) -> EvalResult:
+    """Run ``episodes`` episodes of ``policy`` (anything with ``sample(obs, noise)``) on ``task``.
+
+    With ``record`` given, every episode is appended to it as an :class:`Episode` (source "rollout"), in episode order.
+    """
     spec = get_task(task)
     if episodes <= 0:
         raise MidasError(f"Number of evaluation episodes is {episodes}: expected a positive integer.")
@@ -85,9 +89,11 @@ def evaluate(policy, task: str, episodes: int = 50, reset: ResetDistribution | s
             return
         i, s = next_episode, episode_seed(seed, next_episode)
         next_episode += 1
-        obs, _ = envs[slot].reset(seed=s)
-        slots[slot] = {"episode": i, "obs": obs, "noise": torch.Generator().manual_seed(s)}
+        obs, info = envs[slot].reset(seed=s)
+        slots[slot] = {"episode": i, "obs": obs, "noise": torch.Generator().manual_seed(s), "seed": s,
+                       "config": info["config"], "states": [obs["state"]], "actions": [], "successes": []}
 
+    recorded: dict[int, Episode] = {}
     for slot in range(len(envs)):
         start(slot)
     with tqdm(total=episodes, desc=f"eval {spec.name}", unit="ep", disable=quiet) as bar:
@@ -98,16 +104,24 @@ def evaluate(policy, task: str, episodes: int = 50, reset: ResetDistribution | s
             noise = torch.stack([torch.randn(policy.noise_shape, generator=slots[k]["noise"]) for k in active])
             chunks = policy.sample(obs, noise).detach().cpu().numpy()
             for k, chunk in zip(active, chunks):
-                next_obs, _, terminated, truncated, _ = envs[k].step_chunk(chunk)
+                next_obs, _, terminated, truncated, info = envs[k].step_chunk(chunk)
                 slots[k]["obs"] = next_obs
+                if record is not None:
+                    slots[k]["states"].extend(info["step_states"])
+                    slots[k]["actions"].extend(info["step_actions"])
+                    slots[k]["successes"].extend(info["step_success"])
                 if terminated or truncated:
                     i = slots[k]["episode"]
+                    if record is not None:
+                        recorded[i] = _episode(envs[k], slots[k])
                     successes[i], lengths[i] = bool(terminated), envs[k].steps
                     bar.update(1)
                     bar.set_postfix(success=f"{sum(successes)}/{bar.n}")
                     start(k)
     for env in envs:
         env.close()
+    if record is not None:
+        record.extend(recorded[i] for i in range(episodes))
     wins = sum(successes)
     success_lengths = [n for n, s in zip(lengths, successes) if s]
     return EvalResult(
@@ -115,3 +129,10 @@ def evaluate(policy, task: str, episodes: int = 50, reset: ResetDistribution | s
         success_rate=wins / episodes, ci95=wilson_interval(wins, episodes), mean_length=float(np.mean(lengths)),
         mean_success_length=float(np.mean(success_lengths)) if success_lengths else None,
         successes=successes, lengths=lengths, seconds=round(time.time() - started, 2))
+
+
+def _episode(env: ChunkedMetaWorldEnv, slot: dict[str, Any]) -> Episode:
+    return Episode(task=env.task.name, instruction=env.instruction, states=np.asarray(slot["states"]),
+                   actions=np.asarray(slot["actions"]), successes=np.asarray(slot["successes"]),
+                   reset=env.reset_distribution.describe(), config=np.asarray(slot["config"]), seed=slot["seed"],
+                   source="rollout")

@@ -153,3 +153,45 @@ def test_success_bc_penalty_counts_only_rows_from_the_success_buffer():
 def test_unknown_algorithm_is_refused(tiny_base, door_unlock_demo, tmp_path):
     with pytest.raises(MidasError, match="algorithm"):
         make_run(tiny_base, door_unlock_demo, tmp_path / "run", tiny_config(algorithm="ppo"))
+
+
+# -- Filtered BC -----------------------------------------------------------------------------------------------------
+def test_filtered_bc_keeps_only_successes_cumulatively_and_resumes(tiny_base, door_unlock_demo, tmp_path, monkeypatch):
+    from midas.algos import filtered_bc
+    from midas.algos.stage1 import train_stage1
+    from midas.config import FilteredBCConfig, get_preset
+    from midas.data.episodes import Episode
+    from midas.envs.resets import FixedReset
+    from tests.test_stage1 import TINY as TINY_STAGE1
+
+    train_stage1(tiny_base, [door_unlock_demo], TINY_STAGE1, tmp_path / "bc", seed=0, quiet=True)
+    demo = door_unlock_demo
+    failure = Episode(task=demo.task, instruction=demo.instruction, states=demo.states, actions=demo.actions,
+                      successes=np.zeros(demo.length, bool), seed=7, source="rollout")
+    success = dataclasses.replace(demo, seed=8, source="rollout")
+    outcomes = {0: [failure, success, failure], 1: [success, failure, failure]}  # rollouts of round 0 and round 1
+    trained_on = []
+
+    def fake_evaluate(policy, task, episodes, reset, seed, env_config=None, quiet=False, record=None):
+        if record is not None:
+            record.extend(outcomes[seed // 10_000 - 1][:episodes])  # round r collects with seed 10,000 (r + 1)
+        from midas.evaluation import EvalResult
+        return EvalResult(task, "", {}, seed, episodes, 0.5, (0.1, 0.9), 100.0, None)
+
+    real_dataset = filtered_bc.ChunkDataset.from_episodes
+    monkeypatch.setattr(filtered_bc, "evaluate", fake_evaluate)
+    monkeypatch.setattr(filtered_bc.ChunkDataset, "from_episodes",
+                        lambda episodes, c: (trained_on.append([e.seed for e in episodes]), real_dataset(episodes, c))[1])
+    config = dataclasses.replace(get_preset("cpu"), filtered_bc=FilteredBCConfig(
+        rounds=2, rollouts_per_round=3, steps_per_round=2, batch_size=4, eval_every_rounds=1))
+    run = filtered_bc.FilteredBCRun(tmp_path / "bc", demo.task, FixedReset(tuple(demo.config)), [demo], config,
+                                    tmp_path / "fbc", seed=0, quiet=True)
+    run.run_round()
+    assert trained_on[-1] == [demo.seed, 8] and run.state["kept"] == 1  # the demo and round 0's one success
+    resumed = filtered_bc.FilteredBCRun(tmp_path / "bc", demo.task, FixedReset(tuple(demo.config)), [demo], config,
+                                        tmp_path / "fbc", seed=0, quiet=True)
+    assert resumed.state["round"] == 1
+    result = resumed.train()
+    assert trained_on[-1] == [demo.seed, 8, 8] and resumed.state["kept"] == 2  # cumulative; failures never kept
+    assert result["success_rate"] == 0.5 and (tmp_path / "fbc/policy/config.json").exists()
+    assert len(trained_on) == 2  # the resumed run did not redo round 0

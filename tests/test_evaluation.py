@@ -60,3 +60,17 @@ def test_bad_evaluation_requests():
 
     with pytest.raises(MidasError, match="chunks of shape"):
         evaluate(WrongChunk(), "door-unlock", episodes=1)
+
+
+def test_recorded_rollouts_are_the_evaluated_episodes(door_unlock_demo):
+    record = []
+    result = evaluate(ReplayPolicy(door_unlock_demo.actions), "door-unlock", episodes=1, reset="fixed", quiet=True,
+                      record=record)
+    (episode,) = record
+    assert episode.success and episode.length == result.lengths[0] and episode.source == "rollout"
+    np.testing.assert_allclose(episode.actions, door_unlock_demo.actions, atol=1e-6)
+    np.testing.assert_allclose(episode.states, door_unlock_demo.states, atol=1e-5)  # same fixed scene, same actions
+    still = []
+    evaluate(StillPolicy(), "door-unlock", episodes=3, reset="fixed", num_envs=2, quiet=True, record=still,
+             env_config=EnvConfig(max_episode_steps=30))
+    assert [ep.length for ep in still] == [30, 30, 30] and not any(ep.success for ep in still)

@@ -89,11 +89,27 @@ def train_stage1(base_path: Path | None, episodes: list[Episode], config: StageI
             "stage1": dataclasses.asdict(config), "tasks": tasks, "demonstrations": len(episodes),
             "demo_seeds": [ep.seed for ep in episodes], "seed": seed, "steps": trainer.step,
             "train_seconds": round(trainer.seconds, 1)}
-    with atomic_directory(out / "policy", overwrite=True) as tmp:
-        save_file(trainable_state(policy), str(tmp / ADAPTER_FILE))
-        atomic_write_json(tmp / "config.json", meta)
+    save_stage1_policy(policy, meta, out / "policy")
     plot_loss(out / "train", out / "loss.png", f"Stage I on {len(episodes)} demo(s) of {', '.join(tasks)}")
     return policy
+
+
+def save_stage1_policy(policy: GeneralistPolicy, meta: dict[str, Any], folder: Path) -> None:
+    """Write a Stage I policy folder (adapters + head, and ``meta`` as config.json) atomically."""
+    with atomic_directory(folder, overwrite=True) as tmp:
+        save_file(trainable_state(policy), str(tmp / ADAPTER_FILE))
+        atomic_write_json(tmp / "config.json", meta)
+
+
+def make_trainable(policy: GeneralistPolicy) -> GeneralistPolicy:
+    """Unfreeze the LoRA adapters and the head of a loaded Stage I policy (what Stage I trains), in place."""
+    for name, p in policy.named_parameters():
+        if "lora_" in name:
+            p.requires_grad_(True)
+    for name in policy.head_modules():
+        for p in _module_or_parameter(policy, name):
+            p.requires_grad_(True)
+    return policy.train()
 
 
 def train_from_scratch(episodes: list[Episode], config: StageIConfig, out: str | Path, seed: int,

@@ -1,0 +1,142 @@
+"""Filtered BC baseline (paper appendix "Baselines / Filtered BC"): rounds of rollouts, keep the successes, re-clone.
+
+Each round: (1) N rollouts of the current policy, (2) keep those that succeed, adding them to every success so far
+(cumulative) and the K demonstrations, (3) M Stage I gradient steps (the same LoRA adapters and head, flow matching)
+on that set, starting from the previous round's weights. The policy is evaluated every few rounds for the learning
+curve, and with the protocol's episodes at the end.
+
+Run folder (resumable by round): ``config.json``, ``metrics.jsonl``, ``learning_curve.png``, ``policy/`` (the
+current Stage I policy), ``successes/`` (the kept rollouts, a midas dataset), ``state.json``, ``final_eval.json``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from midas.algos.online import plot_learning_curve
+from midas.algos.stage1 import load_stage1, make_trainable, save_stage1_policy
+from midas.config import Config, FlowTrainConfig
+from midas.data.episodes import Episode, read_episodes, write_episodes
+from midas.envs.resets import ResetDistribution
+from midas.errors import MidasError
+from midas.evaluation import EVAL_SEED_OFFSET, evaluate
+from midas.flow_training import ChunkDataset, FlowTrainer
+from midas.io import atomic_write_json
+
+COLLECT_SEED_OFFSET = 10_000  # round r collects with seed 10,000 (r + 1) + run seed: never an evaluation seed
+
+
+def round_train_config(config: Config) -> FlowTrainConfig:
+    """One round's Stage I training: the table's steps, batch and learning rates; the pi0.5 schedule (50 warmup steps,
+    cosine over 100,000 steps, so nearly constant within a round)."""
+    f = config.filtered_bc
+    return dataclasses.replace(config.stage1.train, steps=f.steps_per_round, batch_size=f.batch_size,
+                               peak_lr=f.peak_lr, min_lr=f.min_lr, warmup_steps=50, decay_steps=100_000)
+
+
+class FilteredBCRun:
+    def __init__(self, stage1_folder: str | Path, task: str, reset: ResetDistribution, demos: list[Episode],
+                 config: Config, run_dir: str | Path, seed: int, quiet: bool = False):
+        f = config.filtered_bc
+        if min(f.rounds, f.rollouts_per_round, f.steps_per_round, f.eval_every_rounds) < 1:
+            raise MidasError("filtered_bc.rounds, rollouts_per_round, steps_per_round and eval_every_rounds must be"
+                             " positive integers.")
+        self.config, self.task, self.reset, self.seed, self.quiet = config, task, reset, seed, quiet
+        self.stage1_folder, self.run_dir = Path(stage1_folder) / "policy", Path(run_dir)
+        if not (self.stage1_folder / "config.json").exists():
+            self.stage1_folder = Path(stage1_folder)  # given the policy folder itself
+        for episode in demos:
+            if not episode.success or episode.task != task:
+                raise MidasError(f"A demonstration ({episode.task}, seed {episode.seed}) is not a success of {task}:"
+                                 " expected successful demos of the task.")
+        self.demos = demos
+        self.state_path = self.run_dir / "state.json"
+        self.state: dict[str, Any] = {"round": 0, "env_steps": 0, "primitive_steps": 0, "episodes": 0, "kept": 0}
+        if self.state_path.exists():
+            self.state = json.loads(self.state_path.read_text())
+        else:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            atomic_write_json(self.run_dir / "config.json", {"task": task, "seed": seed, "reset": reset.describe(),
+                                                            "demos": len(demos), "config": config.to_dict()})
+
+    def policy_folder(self) -> Path:
+        return self.run_dir / "policy" if self.state["round"] > 0 else self.stage1_folder
+
+    def successes(self) -> list[Episode]:
+        """The rollouts kept by the finished rounds (a round that crashed after writing its own is not counted)."""
+        folder = self.run_dir / "successes"
+        kept = read_episodes(folder) if (folder / "meta" / "info.json").exists() else []
+        return kept[:self.state["kept"]]
+
+    def _log(self, row: dict[str, Any]) -> None:
+        row = {"env_steps": self.state["env_steps"], "primitive_steps": self.state["primitive_steps"],
+               "episode": self.state["episodes"], "round": self.state["round"], **row}
+        with (self.run_dir / "metrics.jsonl").open("a") as log:
+            log.write(json.dumps(row) + "\n")
+
+    def _evaluate(self, policy, episodes: int) -> dict[str, Any]:
+        return evaluate(policy, self.task, episodes, self.reset, seed=EVAL_SEED_OFFSET + self.seed,
+                        env_config=self.config.env, quiet=True).to_dict()
+
+    def train(self) -> dict[str, Any]:
+        f = self.config.filtered_bc
+        with tqdm(total=f.rounds, initial=self.state["round"], desc="filtered BC", unit="round",
+                  disable=self.quiet) as bar:
+            while self.state["round"] < f.rounds:
+                self.run_round()
+                bar.update(1)
+                bar.set_postfix(kept=self.state["kept"])
+        plot_learning_curve(self.run_dir, f"Filtered BC on {self.task}")
+        return self.final_evaluation()
+
+    def run_round(self) -> None:
+        """Collect, filter, retrain; the round counts only once its policy is written (a crash redoes the round)."""
+        f, r = self.config.filtered_bc, self.state["round"]
+        policy = load_stage1(self.policy_folder())
+        if r == 0 and not (self.run_dir / "metrics.jsonl").exists():
+            self._log({"phase": "eval", **_curve_point(self._evaluate(policy, self.config.stage2.curve_eval_episodes))})
+        rollouts: list[Episode] = []
+        evaluate(policy, self.task, f.rollouts_per_round, self.reset, seed=COLLECT_SEED_OFFSET * (r + 1) + self.seed,
+                 env_config=self.config.env, quiet=True, record=rollouts)
+        kept = self.successes() + [ep for ep in rollouts if ep.success]
+        data = ChunkDataset.from_episodes(self.demos + kept, policy.chunk_size)
+        make_trainable(policy)
+        train_dir = self.run_dir / f"round-{r}"
+        trainer = FlowTrainer(policy, data, round_train_config(self.config), train_dir, self.seed + r)
+        trainer.train(desc=f"round {r}", quiet=True)
+        trainer.use_final_weights()
+        policy.eval()
+        meta = json.loads((self.policy_folder() / "config.json").read_text())
+        if r == 0 and meta.get("base") not in (None, "default") and not Path(meta["base"]).is_absolute():
+            meta["base"] = str((self.stage1_folder / meta["base"]).resolve())
+        meta.update({"filtered_bc_round": r + 1, "demonstrations": len(self.demos) + len(kept),
+                     "steps": meta.get("steps", 0) + trainer.step})
+        if kept:
+            write_episodes(self.run_dir / "successes", kept, overwrite=True)
+        save_stage1_policy(policy, meta, self.run_dir / "policy")
+        self.state.update(round=r + 1, env_steps=self.state["env_steps"] + sum(-(-ep.length // policy.chunk_size)
+                                                                                 for ep in rollouts),
+                          primitive_steps=self.state["primitive_steps"] + sum(ep.length for ep in rollouts),
+                          episodes=self.state["episodes"] + len(rollouts), kept=len(kept))
+        self._log({"phase": "round", "round_successes": sum(ep.success for ep in rollouts), "kept": len(kept)})
+        atomic_write_json(self.state_path, self.state)
+        shutil.rmtree(train_dir, ignore_errors=True)
+        if (r + 1) % f.eval_every_rounds == 0 or r + 1 == f.rounds:
+            self._log({"phase": "eval", **_curve_point(self._evaluate(policy, self.config.stage2.curve_eval_episodes))})
+
+    def final_evaluation(self) -> dict[str, Any]:
+        path = self.run_dir / "final_eval.json"
+        if not path.exists():
+            result = self._evaluate(load_stage1(self.policy_folder()), self.config.stage2.eval_episodes)
+            atomic_write_json(path, result)
+        return json.loads(path.read_text())
+
+
+def _curve_point(result: dict[str, Any]) -> dict[str, Any]:
+    return {"success_rate": result["success_rate"], "ci95": result["ci95"], "mean_length": result["mean_length"]}
