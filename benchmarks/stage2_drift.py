@@ -19,6 +19,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from midas.algos.online import Stage2Run
@@ -47,12 +48,25 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp())
     try:
         shutil.copytree(args.run, tmp / "run")
+        add_missing_fields(tmp / "run" / "state" / "replay")
         config = apply_overrides(get_preset(saved["preset"]), saved["set"] or [])
         run = Stage2Run(load_policy(args.base), saved["task"], parse_reset(saved["reset"], saved["task"]), [], config,
                         tmp / "run", saved["seed"], quiet=True)
         diagnose(run, config, args)
     finally:
         shutil.rmtree(tmp)
+
+
+def add_missing_fields(folder: Path) -> None:
+    """Snapshots from before the replay held ``noise`` and ``mc_return`` (both unused by MiDAS's updates): zeros."""
+    from safetensors.numpy import load_file, save_file
+
+    for name in ("main", "success"):
+        arrays = load_file(str(folder / f"{name}.safetensors"))
+        n = len(arrays["reward"])
+        arrays.setdefault("noise", np.zeros_like(arrays["chunk"]))
+        arrays.setdefault("mc_return", np.zeros(n, dtype=np.float32))
+        save_file(arrays, str(folder / f"{name}.safetensors"))
 
 
 def diagnose(run: Stage2Run, config, args: argparse.Namespace) -> None:

@@ -1,5 +1,6 @@
 """Stage II update cost: ms per critic-ensemble update and per PA-RL actor update, for the paper and cpu presets,
-beside a naive reference (a Python loop over J separate critic modules with unfused Adam) measured in the same run.
+beside a naive reference (a Python loop over J separate critic modules with unfused Adam) measured in the same run;
+then the same for the RL baselines on the shared loop (DICE-RL, DSRL).
 
 Run:  python benchmarks/update_cost.py [--repeats 30] [--out results/stage2/update_cost.md]
 Inputs are random tensors of the generalist's sizes (embedding 128, chunk 10 x 4); torch on 2 threads; medians.
@@ -17,6 +18,7 @@ import torch.nn.functional as F
 from _timing import median_ms  # benchmarks/_timing.py
 from torch import nn
 
+from midas.algos.agent import make_agent
 from midas.algos.residual import ResidualAgent
 from midas.config import get_preset
 from midas.rl.networks import Bottleneck, mlp
@@ -28,7 +30,8 @@ def batch(size: int) -> dict[str, torch.Tensor]:
     return {"embedding": torch.randn(size, EMBED), "next_embedding": torch.randn(size, EMBED),
             "base_chunk": torch.rand(size, *CHUNK) * 2 - 1, "next_base_chunk": torch.rand(size, *CHUNK) * 2 - 1,
             "chunk": torch.rand(size, *CHUNK) * 2 - 1, "reward": -torch.ones(size), "discount": torch.full((size,), 0.99),
-            "terminal": torch.zeros(size)}
+            "terminal": torch.zeros(size), "noise": torch.randn(size, *CHUNK), "mc_return": -10 * torch.ones(size),
+            "from_success": (torch.arange(size) < size // 5).float()}
 
 
 def naive_critic_update(config, size: int, repeats: int) -> float:
@@ -49,6 +52,24 @@ def naive_critic_update(config, size: int, repeats: int) -> float:
         optimizer.step()
 
     return median_ms(step, repeats)
+
+
+def baseline_rows(repeats: int) -> list[str]:
+    import dataclasses
+
+    rows = []
+    for preset in ("paper", "cpu"):
+        for algorithm in ("dice-rl", "dsrl"):
+            config = get_preset(preset)
+            config = dataclasses.replace(config, stage2=dataclasses.replace(config.stage2, algorithm=algorithm))
+            agent, data = make_agent(config, EMBED, CHUNK), batch(config.replay.batch_size)
+            critic = median_ms(lambda: agent.critic_update(data), repeats)  # noqa: B023 (timed at once)
+            actor = median_ms(lambda: agent.actor_update(data), repeats)  # noqa: B023
+            plan = agent.schedule
+            per_chunk = plan.critic_updates_per_step * critic + plan.actor_updates_per_step * actor
+            rows.append(f"| {preset} | {algorithm} | {critic:.1f} | {actor:.1f} | {plan.critic_updates_per_step}/"
+                        f"{plan.actor_updates_per_step} | {per_chunk / 1e3:.2f} |")
+    return rows
 
 
 def main() -> None:
@@ -77,7 +98,10 @@ def main() -> None:
              f" {torch.__version__}; medians; random inputs of the generalist's sizes.", "",
              "| preset | critics | batch | critic update ms (batched, fused Adam) | naive loop + unfused Adam ms |"
              " PA-RL actor update ms (N/M, steps) | warmup actor update ms | updates per chunk (critic/actor) |"
-             " update s per env chunk |", "|---|---|---|---|---|---|---|---|---|", *rows]
+             " update s per env chunk |", "|---|---|---|---|---|---|---|---|---|", *rows, "",
+             "Baselines on the same loop (updates per chunk from each preset's section):", "",
+             "| preset | algorithm | critic update ms | actor update ms | updates per chunk (critic/actor) |"
+             " update s per env chunk |", "|---|---|---|---|---|---|", *baseline_rows(args.repeats)]
     text = "\n".join(lines) + "\n"
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

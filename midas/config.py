@@ -413,13 +413,15 @@ CPU_STAGE2_OVERRIDES: dict[str, Any] = dict(
 )
 
 
-# DICE-RL on 2 cores: its critic target scores 16 samples through 10 critics and its actor update 16 more, ~4x a MiDAS
-# critic update each; at the table's 20 + 10 per chunk that is ~2 s a chunk. Cut to MiDAS's cpu critic count and the
-# table's 2:1 critic:actor ratio (measured per update in results/stage2/update_cost.md).
+# DICE-RL on 2 cores: its critic target scores 16 samples through 10 critics and its actor loss 16 more, so one critic
+# update costs ~10x a MiDAS one (290 ms against 29 ms; actor update 500 ms; results/stage2/update_cost.md): the
+# table's 20 + 10 per chunk are ~11 s a chunk. Halving the samples and cutting the counts to the table's 2:1 ratio
+# gives ~0.55 s a chunk, near MiDAS's cpu preset (0.32 s).
 CPU_DICE_RL_OVERRIDES: dict[str, Any] = dict(
+    action_samples=8,  # paper 16
     warmup_updates=2,  # paper 10
-    critic_updates_per_step=4,  # paper 20
-    actor_updates_per_step=2,  # paper 10
+    critic_updates_per_step=2,  # paper 20
+    actor_updates_per_step=1,  # paper 10
 )
 # DSRL and Filtered BC run at the paper's sizes on 2 cores: DSRL's 128-wide networks make 20 updates per chunk cheap,
 # and Filtered BC's 10,000 Stage I steps at batch 16 take minutes here.
