@@ -60,3 +60,25 @@ def test_table_is_mean_and_std_over_seeds_with_the_best_in_bold():
     assert lines[3] == "| b | **60.0 ± 0.0** | 50.0 ± 0.0 |"
     # average: per seed the mean over tasks (bc 40, 50; midas 70, 75), then mean +- std over seeds
     assert lines[4] == "| **average** | 45.0 ± 5.0 | **72.5 ± 2.5** |"
+
+
+TINY_BASELINES = ["dice_rl.hidden=[16,16]", "dice_rl.bottleneck_dim=8", "dice_rl.num_critics=2",
+                  "dice_rl.action_samples=2", "dice_rl.collect_env_steps=5", "dice_rl.warmup_steps=2",
+                  "dice_rl.warmup_updates=1", "dice_rl.critic_updates_per_step=1", "dice_rl.actor_updates_per_step=1",
+                  "dsrl.hidden=[16,16]", "dsrl.collect_env_steps=5", "dsrl.updates_per_step=1",
+                  "filtered_bc.rounds=1", "filtered_bc.rollouts_per_round=2", "filtered_bc.steps_per_round=2",
+                  "filtered_bc.batch_size=4"]
+
+
+def test_bench_runs_the_baselines_side_by_side(tmp_path, tiny_base):
+    out, runs = tmp_path / "results", tmp_path / "runs"
+    argv = bench_argv(out, runs, tiny_base, "dice-rl,dsrl,filtered-bc") + [a for s in TINY_BASELINES
+                                                                           for a in ("--set", s)]
+    assert main(argv) == 0
+    results = {r["method"]: r for r in json.loads((out / "results.json").read_text())["runs"]}
+    assert sorted(results) == ["dice-rl", "dsrl", "filtered-bc"]
+    assert all(r["episodes"] == 2 and r["curve"] for r in results.values())
+    assert "midas filtered-bc" in results["filtered-bc"]["commands"][-1]
+    assert "stage2.algorithm=dsrl" in results["dsrl"]["commands"][-1]
+    saved = json.loads((runs / "door-unlock" / "s0" / "dice-rl" / "config.json").read_text())
+    assert saved["config"]["stage2"]["algorithm"] == "dice-rl"
