@@ -213,12 +213,23 @@ class Bench:
         return [rec for job in self.jobs() if (rec := self.record_if_done(*job)) is not None]
 
     # -- aggregation ---------------------------------------------------------------------------------------------------
+    def command_line(self) -> str:
+        """The midas bench command that makes this grid (run folders as given)."""
+        c = self.config
+        words = ["midas bench", "--tasks", ",".join(c.tasks), "--methods", ",".join(c.methods),
+                 "--seeds", ",".join(map(str, c.seeds)) + ("," if len(c.seeds) == 1 else ""), "--num-demos",
+                 str(c.num_demos), "--reset", c.reset, "--preset", c.preset, "--episodes", str(c.episodes),
+                 "--out", str(c.out), "--runs", str(c.runs)]
+        words += [w for s in c.overrides for w in ("--set", s)] + (["--base", c.base] if c.base else [])
+        return " ".join(words)
+
     def aggregate(self, records: list[dict[str, Any]], seconds: float | None = None) -> None:
         c = self.config
         out = c.out
         for rec in records:
             atomic_write_json(out / "runs" / f"{rec['task']}-{rec['method']}-s{rec['seed']}.json", rec)
-        header = [f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores, Python {platform.python_version()};"
+        header = [f"`{self.command_line()}`", "",
+                  f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores, Python {platform.python_version()};"
                   f" {time.strftime('%Y-%m-%d')}. Preset {c.preset}, K = {c.num_demos}, resets {c.reset},"
                   f" {c.episodes} evaluation episodes, seeds {','.join(map(str, c.seeds))}."]
         if seconds is not None:

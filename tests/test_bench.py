@@ -29,6 +29,7 @@ def test_bench_runs_the_grid_and_resumes_without_redoing_finished_runs(tmp_path,
     assert (out / "curves" / "door-unlock.png").exists() and (out / "runs" / "door-unlock-midas-s0.json").exists()
     table = (out / "table.md").read_text()
     assert "| door-unlock |" in table and "| **average** |" in table
+    assert table.startswith("`midas bench --tasks door-unlock --methods zero-shot,bc,midas --seeds 0, ")
 
 
 @pytest.mark.parametrize("args, message", [
