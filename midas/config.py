@@ -257,7 +257,12 @@ class DSRLConfig:
     """The DSRL baseline: SAC in the initial-noise space of the frozen pi_base^K (paper appendix "DSRL" and table)."""
 
     hidden: tuple[int, ...] = (128, 128, 128)
-    """Actor and critic hidden widths (table: (128, 128, 128)); both act on the frozen embedding, no bottleneck."""
+    """Actor and critic hidden widths (table: (128, 128, 128))."""
+    bottleneck_dim: int = 200
+    """Each network first maps the frozen embedding through MiDAS's bottleneck (linear, LayerNorm, tanh; 200-d), so
+    that both methods learn on the same state; the DSRL table does not say. Without it (0: the raw embedding) the first
+    hand-insert run diverged: Q reached +14,000 within 1,500 online chunks (the embedding's values reach 8 with a
+    per-dimension std of 0.06 across states)."""
     actor_lr: float = 1e-4
     """(table: 1e-4)"""
     critic_lr: float = 3e-4

@@ -1,6 +1,6 @@
 """DSRL baseline (paper appendix "Baselines / DSRL"): SAC whose action is the initial flow noise of pi_base^K.
 
-The actor, a tanh-Gaussian on the frozen embedding, outputs the full [C, A] noise w in [-m, m] (m the noise
+The actor, a tanh-Gaussian on the frozen embedding (through a bottleneck like MiDAS's), outputs the full [C, A] noise w in [-m, m] (m the noise
 magnitude); the executed chunk is ``pi_base^K.sample(obs, noise=w)``, so the frozen policy decodes every action and
 adaptation happens only through the noise. The critics Q(s, w) score noises, not chunks; the replay stores the noise
 of each transition. No demonstration enters the replay (their noise is unknown); pi_base^K was cloned on them.
@@ -40,9 +40,9 @@ class DSRLAgent(Agent):
         self.grad_clip = config.grad_clip
         self.schedule = Schedule(config.collect_env_steps, 0, 0, config.updates_per_step, config.updates_per_step)
         values = chunk_shape[0] * chunk_shape[1]
-        self.actor = ResidualActor(embed_dim, values, bottleneck_dim=0, hidden=config.hidden, use_base_action=False,
-                                   init_std=1.0)
-        self.critics = CriticEnsemble(embed_dim, values, config.num_critics, bottleneck_dim=0, hidden=config.hidden)
+        self.actor = ResidualActor(embed_dim, values, config.bottleneck_dim, hidden=config.hidden,
+                                   use_base_action=False, init_std=1.0)
+        self.critics = CriticEnsemble(embed_dim, values, config.num_critics, config.bottleneck_dim, config.hidden)
         self.target_critics = copy.deepcopy(self.critics).requires_grad_(False)
         self.temperature = Temperature(config.initial_temperature)
         self.target_entropy = config.target_entropy_per_value * values

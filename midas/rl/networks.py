@@ -25,7 +25,7 @@ ATANH_CLIP = 1 - 1e-6
 
 
 class Bottleneck(nn.Module):
-    """linear -> LayerNorm -> tanh; ``out_dim`` 0 passes the embedding through unchanged (DSRL's networks)."""
+    """linear -> LayerNorm -> tanh; ``out_dim`` 0 passes the embedding through unchanged (``dsrl.bottleneck_dim=0``)."""
 
     def __init__(self, in_dim: int, out_dim: int):
         super().__init__()
