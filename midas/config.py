@@ -281,8 +281,11 @@ class DSRLConfig:
     """Target update rate (SAC's default; not in the table)."""
     initial_temperature: float = 1.0
     """Starting entropy temperature (SAC's default; not in the table)."""
-    target_entropy_per_value: float = -1.0
-    """Target entropy per noise value; -1 x (C x A) is SAC's usual -|A| (not in the table)."""
+    target_entropy_per_value: float = 0.0
+    """Target entropy per noise value (not in the table): 0, as in the DSRL authors' released configuration
+    (``target_ent: 0.0``). SAC's usual -|A| (-1 per value) diverged here: Q reached +3,000 on hand-insert."""
+    critic_layer_norm: bool = True
+    """LayerNorm in the critics' hidden layers (not in the table; the DSRL authors' configuration uses layer norm)."""
     grad_clip: float = 1.0
     """Global gradient-norm clip (not in the table; MiDAS's value)."""
 

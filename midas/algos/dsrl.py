@@ -42,7 +42,8 @@ class DSRLAgent(Agent):
         values = chunk_shape[0] * chunk_shape[1]
         self.actor = ResidualActor(embed_dim, values, config.bottleneck_dim, hidden=config.hidden,
                                    use_base_action=False, init_std=1.0)
-        self.critics = CriticEnsemble(embed_dim, values, config.num_critics, config.bottleneck_dim, config.hidden)
+        self.critics = CriticEnsemble(embed_dim, values, config.num_critics, config.bottleneck_dim, config.hidden,
+                                      config.critic_layer_norm)
         self.target_critics = copy.deepcopy(self.critics).requires_grad_(False)
         self.temperature = Temperature(config.initial_temperature)
         self.target_entropy = config.target_entropy_per_value * values
