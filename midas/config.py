@@ -286,6 +286,10 @@ class DSRLConfig:
     (``target_ent: 0.0``). SAC's usual -|A| (-1 per value) diverged here: Q reached +3,000 on hand-insert."""
     critic_layer_norm: bool = True
     """LayerNorm in the critics' hidden layers (not in the table; the DSRL authors' configuration uses layer norm)."""
+    stochastic_eval: bool = True
+    """Evaluate with noise drawn from the actor (its tanh-Gaussian fed the evaluation's own N(0, I) draws, so episodes
+    stay reproducible), as the DSRL authors' configuration does (``deterministic_eval: False``); False uses the actor's
+    mean noise, which at the start is ~0, pi_base^K's zero-noise mode, not pi_base^K itself."""
     grad_clip: float = 1.0
     """Global gradient-norm clip (not in the table; MiDAS's value)."""
 

@@ -45,6 +45,14 @@ def test_dsrl_executes_the_base_policy_decoding_the_actors_noise():
         torch.testing.assert_close(noise, decoded[-1])
         assert noise.shape == (3, *CHUNK) and noise.abs().max() <= 0.7  # the full [C, A] noise, in [-m, m]
     assert not torch.equal(decoded[0][0, 0], decoded[0][0, 1])  # not one vector repeated across the chunk
+    # evaluation: reproducible given the evaluation's noise, which it does use (stochastic_eval), or not at all
+    embedding, eval_noise = torch.randn(3, 6), torch.randn(3, *CHUNK)
+    first = agent.act(embedding, None, eval_noise, decode, deterministic=True)[1]
+    torch.testing.assert_close(agent.act(embedding, None, eval_noise, decode, deterministic=True)[1], first)
+    assert not torch.equal(agent.act(embedding, None, -eval_noise, decode, deterministic=True)[1], first)
+    agent.config = dataclasses.replace(agent.config, stochastic_eval=False)
+    mean = agent.act(embedding, None, eval_noise, decode, deterministic=True)[1]
+    torch.testing.assert_close(agent.act(embedding, None, -eval_noise, decode, deterministic=True)[1], mean)
 
 
 def test_dsrl_critic_learns_on_the_stored_noise_and_the_temperature_moves():

@@ -60,8 +60,11 @@ class DSRLAgent(Agent):
     @torch.no_grad()
     def act(self, embedding: torch.Tensor, base_chunk: torch.Tensor | None, base_noise: torch.Tensor | None,
             decode: Decode, deterministic: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
-        if deterministic:
-            flat = self.config.noise_magnitude * torch.tanh(self.actor.distribution(embedding, None)[0])
+        if deterministic:  # evaluation: the mean noise, or the actor's distribution fed the evaluation's N(0, I) draw
+            mu, std = self.actor.distribution(embedding, None)
+            if self.config.stochastic_eval and base_noise is not None:
+                mu = mu + std * base_noise.flatten(1)
+            flat = self.config.noise_magnitude * torch.tanh(mu)
         else:
             flat = self._noise(embedding)[0][:, 0]
         noise = flat.view(-1, *self.chunk_shape)
