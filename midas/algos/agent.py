@@ -83,6 +83,34 @@ class Agent:
             module.load_state_dict({k[len(name) + 1:]: v for k, v in tensors.items() if k.startswith(name + ".")})
 
 
+class ResidualActorCritic(Agent):
+    """What MiDAS and DICE-RL share: ``actor`` (a ``ResidualActor``), ``critics`` and ``target_critics``, one Adam
+    each for actor and critics, and acting by the actor's sample (training) or its mean chunk (evaluation)."""
+
+    actor: torch.nn.Module
+    critics: torch.nn.Module
+    target_critics: torch.nn.Module
+    actor_optimizer: torch.optim.Optimizer
+    critic_optimizer: torch.optim.Optimizer
+    chunk_shape: tuple[int, int]
+
+    @torch.no_grad()
+    def act(self, embedding: torch.Tensor, base_chunk: torch.Tensor, base_noise: torch.Tensor | None = None,
+            decode: Decode | None = None, deterministic: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """Executed chunks [B, C, A]: a sample of the actor (training) or its mean chunk (evaluation); the base noise."""
+        if deterministic:
+            flat = self.actor.mean_action(embedding, base_chunk)
+        else:
+            flat = self.actor.sample(embedding, base_chunk, 1)[:, 0]
+        return flat.view(-1, *self.chunk_shape), base_noise
+
+    def modules(self) -> dict[str, torch.nn.Module]:
+        return {"actor": self.actor, "critics": self.critics, "target_critics": self.target_critics}
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {"actor_optimizer": self.actor_optimizer, "critic_optimizer": self.critic_optimizer}
+
+
 def make_agent(config, embed_dim: int, chunk_shape: tuple[int, int]) -> Agent:
     """The agent that ``config.stage2.algorithm`` names."""
     from midas.algos.dice_rl import DiceRLAgent

@@ -20,7 +20,7 @@ import copy
 import torch
 import torch.nn.functional as F
 
-from midas.algos.agent import Agent, Decode, Schedule
+from midas.algos.agent import ResidualActorCritic, Schedule
 from midas.config import DiceRLConfig
 from midas.errors import MidasError
 from midas.rl.losses import critic_loss
@@ -35,7 +35,7 @@ def anchor_mask(q_current: torch.Tensor, q_base: torch.Tensor, mc_return: torch.
     return (~off).float()
 
 
-class DiceRLAgent(Agent):
+class DiceRLAgent(ResidualActorCritic):
     demos_in_main = False
     grow_success_buffer = False
     warmup_actor_source = "success"
@@ -64,14 +64,6 @@ class DiceRLAgent(Agent):
         progress = min(1.0, online_env_steps / c.ratio_decay_steps) if c.ratio_decay_steps > 0 else 1.0
         return c.offline_ratio_start + progress * (c.offline_ratio_end - c.offline_ratio_start)
 
-    @torch.no_grad()
-    def act(self, embedding: torch.Tensor, base_chunk: torch.Tensor, base_noise: torch.Tensor | None = None,
-            decode: Decode | None = None, deterministic: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
-        if deterministic:
-            flat = self.actor.mean_action(embedding, base_chunk)
-        else:
-            flat = self.actor.sample(embedding, base_chunk, 1)[:, 0]
-        return flat.view(-1, *self.chunk_shape), base_noise
 
     def critic_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         with torch.no_grad():
@@ -119,8 +111,3 @@ class DiceRLAgent(Agent):
         return {"actor_loss": loss.item(), "actor_q": q.mean().item(), "penalty_on": mask.mean().item(),
                 "residual_norm": delta.detach().pow(2).sum(-1).sqrt().mean().item()}
 
-    def modules(self) -> dict[str, torch.nn.Module]:
-        return {"actor": self.actor, "critics": self.critics, "target_critics": self.target_critics}
-
-    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
-        return {"actor_optimizer": self.actor_optimizer, "critic_optimizer": self.critic_optimizer}

@@ -10,7 +10,7 @@ import copy
 
 import torch
 
-from midas.algos.agent import Agent, Decode, Schedule
+from midas.algos.agent import ResidualActorCritic, Schedule
 from midas.config import StageIIConfig
 from midas.errors import MidasError
 from midas.rl.losses import (
@@ -25,7 +25,7 @@ from midas.rl.losses import (
 from midas.rl.networks import CriticEnsemble, ResidualActor, polyak_update
 
 
-class ResidualAgent(Agent):
+class ResidualAgent(ResidualActorCritic):
     def __init__(self, embed_dim: int, chunk_shape: tuple[int, int], config: StageIIConfig, gamma: float = 0.999):
         if config.distillation not in DISTILLATION_LOSSES:
             raise MidasError(f"stage2.distillation is {config.distillation!r}: expected one of {DISTILLATION_LOSSES}.")
@@ -52,17 +52,6 @@ class ResidualAgent(Agent):
         self.target_critics = copy.deepcopy(self.critics).requires_grad_(False)
         self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr, fused=True)
         self.critic_optimizer = torch.optim.Adam(self.critics.parameters(), lr=config.critic_lr, fused=True)
-
-    # -- acting --------------------------------------------------------------------------------------------------------
-    @torch.no_grad()
-    def act(self, embedding: torch.Tensor, base_chunk: torch.Tensor, base_noise: torch.Tensor | None = None,
-            decode: Decode | None = None, deterministic: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
-        """Executed chunks [B, C, A]: a sample of pi_res (training) or tanh(mu) (evaluation); and the base noise."""
-        if deterministic:
-            flat = self.actor.mean_action(embedding, base_chunk)
-        else:
-            flat = self.actor.sample(embedding, base_chunk, 1)[:, 0]
-        return flat.view(-1, *self.chunk_shape), base_noise
 
     # -- updates -------------------------------------------------------------------------------------------------------
     def critic_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
@@ -102,13 +91,6 @@ class ResidualAgent(Agent):
             metrics["success_bc_loss"] = bc.item()
         self._step(self.actor_optimizer, self.actor.parameters(), loss)
         return metrics
-
-    # -- state ---------------------------------------------------------------------------------------------------------
-    def modules(self) -> dict[str, torch.nn.Module]:
-        return {"actor": self.actor, "critics": self.critics, "target_critics": self.target_critics}
-
-    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
-        return {"actor_optimizer": self.actor_optimizer, "critic_optimizer": self.critic_optimizer}
 
 
 def success_bc_loss(actor: ResidualActor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
