@@ -203,3 +203,9 @@ def test_filtered_bc_keeps_only_successes_cumulatively_and_resumes(tiny_base, do
     assert trained_on[-1] == [demo.seed, 8, 8] and resumed.state["kept"] == 2  # cumulative; failures never kept
     assert result["success_rate"] == 0.5 and (tmp_path / "fbc/policy/config.json").exists()
     assert len(trained_on) == 2  # the resumed run did not redo round 0
+
+
+@pytest.mark.parametrize("field, value", [("collect_noise_std", -0.1), ("residual_scale", -0.5)])
+def test_negative_stage2_scales_are_refused(field, value):
+    with pytest.raises(MidasError, match=f"stage2.{field}"):
+        ResidualAgent(6, CHUNK, dataclasses.replace(StageIIConfig(), **{field: value}))
