@@ -426,9 +426,10 @@ CPU_STAGE2_OVERRIDES: dict[str, Any] = dict(
 
 
 # DICE-RL on 2 cores: its critic target scores 16 samples through 10 critics and its actor loss 16 more, so one critic
-# update costs ~10x a MiDAS one (290 ms against 29 ms; actor update 500 ms; results/stage2/update_cost.md): the
-# table's 20 + 10 per chunk are ~11 s a chunk. Halving the samples and cutting the counts to the table's 2:1 ratio
-# gives ~0.55 s a chunk, near MiDAS's cpu preset (0.32 s).
+# update costs ~3x a MiDAS one (101 ms against 33 ms on a quiet machine, actor update 153 ms;
+# results/stage2/update_cost.md) and the table's 20 + 10 updates cost 3.6 s per chunk (a first run, at 4 + 2 and 16
+# samples beside another job, took ~2 s per chunk). 8 samples and the table's 2:1 ratio at 2 + 1 updates cost 0.21 s,
+# near MiDAS's cpu preset (0.31 s).
 CPU_DICE_RL_OVERRIDES: dict[str, Any] = dict(
     action_samples=8,  # paper 16
     warmup_updates=2,  # paper 10
