@@ -91,7 +91,7 @@ def test_dice_anchor_is_off_exactly_where_the_filter_holds():
 
 def test_dice_penalty_pulls_the_residual_to_zero_only_where_the_anchor_is_on():
     def residual_norm(agent, data):
-        delta, _ = agent.actor.sample_squashed(data["embedding"], data["base_chunk"], 16)
+        delta = agent.actor.sample_squashed(data["embedding"], data["base_chunk"], 16)
         return delta.pow(2).sum(-1).mean().item()
 
     for anchored in (True, False):

@@ -96,7 +96,7 @@ class DiceRLAgent(ResidualActorCritic):
         c = self.config
         embedding, base = batch["embedding"], batch["base_chunk"]
         mask = self.penalty_mask(batch)
-        delta, _ = self.actor.sample_squashed(embedding, base, c.action_samples)  # [B, K, A']
+        delta = self.actor.sample_squashed(embedding, base, c.action_samples)  # [B, K, A']
         chunks = self.actor.compose(delta, base)
         for p in self.critics.parameters():
             p.requires_grad_(False)

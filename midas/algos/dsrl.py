@@ -54,7 +54,7 @@ class DSRLAgent(Agent):
     def _noise(self, embedding: torch.Tensor, n: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
         """``n`` noises per state [B, n, C*A] in [-m, m] and their log-probabilities [B, n] (reparameterised)."""
         m = self.config.noise_magnitude
-        squashed, log_prob = self.actor.sample_squashed(embedding, None, n)
+        squashed, log_prob = self.actor.sample_with_log_prob(embedding, None, n)
         return m * squashed, log_prob - squashed.shape[-1] * math.log(m)
 
     @torch.no_grad()

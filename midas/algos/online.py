@@ -54,8 +54,17 @@ class FrozenBase:
     def features(self, states: np.ndarray, instruction: str,
                  noise: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """The embedding and one base chunk (from ``noise``, or a fresh draw) at each state."""
-        obs = {"state": torch.as_tensor(states, dtype=torch.float32), "instruction": [instruction] * len(states)}
+        obs = self._obs(states, instruction)
         return self.policy.embed(obs), self.policy.sample(obs, noise)
+
+    @torch.no_grad()
+    def chunk(self, states: np.ndarray, instruction: str, noise: torch.Tensor) -> torch.Tensor:
+        """pi_base^K's chunk from the given noise at each state (no embedding: DSRL's decoder)."""
+        return self.policy.sample(self._obs(states, instruction), noise)
+
+    @staticmethod
+    def _obs(states: np.ndarray, instruction: str) -> dict:
+        return {"state": torch.as_tensor(states, dtype=torch.float32), "instruction": [instruction] * len(states)}
 
 
 class AdaptedPolicy:
@@ -171,7 +180,7 @@ class Stage2Run:
                 state = obs["state"][None]
                 chunks, noises = self.agent.act(
                     embedding, base_chunk, base_noise,
-                    lambda n, s=state, i=obs["instruction"]: self.base.features(s, i, n)[1])
+                    lambda n, s=state, i=obs["instruction"]: self.base.chunk(s, i, n))
                 chunk, noise = chunks[0], noises[0]
             else:  # pi_base^K, optionally with exploration noise so that B_warm holds other chunks at similar states
                 chunk, noise = base_chunk[0], base_noise[0]

@@ -80,20 +80,27 @@ class ResidualActor(nn.Module):
             return squashed
         return (base_chunk.flatten(1)[:, None] + self.residual_scale * squashed).clamp(-1.0, 1.0)
 
-    def sample_squashed(self, embedding: torch.Tensor, base_chunk: torch.Tensor, n: int = 1,
-                        generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """``n`` reparameterised draws per state: (tanh(u) [B, n, C*A], log-probability of tanh(u) [B, n])."""
+    def _draw(self, embedding, base_chunk, n, generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         mu, std = self.distribution(embedding, base_chunk)
         eps = torch.randn((mu.shape[0], n, mu.shape[1]), generator=generator)
-        squashed = torch.tanh(mu[:, None] + std[:, None] * eps)
+        return torch.tanh(mu[:, None] + std[:, None] * eps), eps, std
+
+    def sample_squashed(self, embedding: torch.Tensor, base_chunk: torch.Tensor, n: int = 1,
+                        generator: torch.Generator | None = None) -> torch.Tensor:
+        """``n`` reparameterised draws of tanh(u) per state: [B, n, C*A] (before any composition with the base)."""
+        return self._draw(embedding, base_chunk, n, generator)[0]
+
+    def sample_with_log_prob(self, embedding: torch.Tensor, base_chunk: torch.Tensor, n: int = 1,
+                             generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """As :meth:`sample_squashed`, with the log-probability of each draw [B, n] (SAC's entropy term)."""
+        squashed, eps, std = self._draw(embedding, base_chunk, n, generator)
         normal = -0.5 * eps.pow(2) - std.log()[:, None] - 0.5 * math.log(2 * math.pi)
-        log_prob = (normal - torch.log1p(-squashed.pow(2).clamp(max=ATANH_CLIP))).sum(-1)
-        return squashed, log_prob
+        return squashed, (normal - torch.log1p(-squashed.pow(2).clamp(max=ATANH_CLIP))).sum(-1)
 
     def sample(self, embedding: torch.Tensor, base_chunk: torch.Tensor, n: int = 1,
                generator: torch.Generator | None = None) -> torch.Tensor:
         """``n`` executed chunks per state: [B, n, C*A] in [-1, 1]."""
-        return self.compose(self.sample_squashed(embedding, base_chunk, n, generator)[0], base_chunk)
+        return self.compose(self.sample_squashed(embedding, base_chunk, n, generator), base_chunk)
 
     def mean_action(self, embedding: torch.Tensor, base_chunk: torch.Tensor) -> torch.Tensor:
         """The deterministic executed chunk [B, C*A] (tanh(mu), composed with the base chunk if additive)."""
