@@ -72,6 +72,8 @@ METHODS: dict[str, Method] = {
                                   overrides=("stage2.success_bc_weight=1.0",)),
     "midas-additive": Method("ablation: a bounded additive residual, clip(a_base + 0.5 tanh(u))", "rl",
                              overrides=("stage2.residual_scale=0.5",)),
+    "midas-trust-region": Method("option: PA-RL trust region of 0.2 around the base chunk (the real-world table)",
+                                 "rl", overrides=("stage2.trust_region=0.2",)),
     "dice-rl": Method("baseline: DICE-RL, additive residual with a filtered zero-residual penalty", "rl",
                       overrides=("stage2.algorithm=dice-rl",)),
     "dsrl": Method("baseline: DSRL, SAC in pi_base^K's initial-noise space", "rl", overrides=("stage2.algorithm=dsrl",)),

@@ -202,6 +202,12 @@ class StageIIConfig:
     success_bc_weight: float = 0.0
     """Ablation "persistent success-only BC penalty": this weight times the squared error between the actor's mean
     chunk and the executed chunk, on the batch rows drawn from B_succ, is added to every PA-RL update (0: off)."""
+    trust_region: float = 0.0
+    """PA-RL trust-region radius around the base chunk, per action value. 0: off (the simulation PARL table has none);
+    the real-world PARL table uses 0.2 (joints; grippers uncapped). When on, the policy's chunks (executed, TD-target
+    and PA-RL candidates) and the refined elites are kept within [a_base - r, a_base + r]."""
+    trust_region_gripper_free: bool = True
+    """Leave the last action dimension (the gripper) uncapped by the trust region, as the real-world table does."""
     checkpoint_every: int = 1_000
     """Chunked env steps between resumable checkpoints (taken at the end of the episode that crosses it)."""
 

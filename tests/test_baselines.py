@@ -11,6 +11,7 @@ from midas.algos.dsrl import DSRLAgent
 from midas.algos.residual import ResidualAgent, success_bc_loss
 from midas.config import DiceRLConfig, DSRLConfig, StageIIConfig
 from midas.errors import MidasError
+from midas.rl.losses import refine_elites
 from midas.rl.networks import ResidualActor
 from tests.test_stage2 import make_run, tiny_config
 
@@ -146,6 +147,30 @@ def test_additive_residual_stays_within_its_bound_of_the_base_chunk():
     assert executed.abs().max() <= 1.0
     with pytest.raises(MidasError, match="nll"):
         ResidualAgent(6, CHUNK, StageIIConfig(residual_scale=0.5, distillation="nll"))
+
+
+def test_trust_region_bounds_every_policy_chunk_and_the_refined_elites_but_not_the_gripper():
+    config = StageIIConfig(bottleneck_dim=8, hidden=(16, 16), num_critics=2, candidates=6, elites=3, parl_steps=20,
+                           parl_step_size=0.5, actor_init_std=2.0, trust_region=0.1)
+    agent = ResidualAgent(6, CHUNK, config)
+    data = batch(n=9)
+    base = data["base_chunk"].flatten(1)[:, None]
+    executed = agent.act(data["embedding"], data["base_chunk"], None, None)[0].flatten(1)[:, None]
+    for chunks in (executed, agent.project(agent.actor.sample(data["embedding"], data["base_chunk"], 40),
+                                           data["base_chunk"])):
+        arm = (chunks - base).view(*chunks.shape[:2], *CHUNK)[..., :-1]
+        assert arm.abs().max() <= 0.1 + 1e-6
+        assert (chunks - base).abs().max() > 0.1  # the arm values are capped, so this is the gripper's
+    low, high = agent.trust_box(data["base_chunk"])
+    refined, _, _ = refine_elites(agent.critics, data["embedding"], agent.project(
+        agent.actor.sample(data["embedding"], data["base_chunk"], 6), data["base_chunk"]), 3, 20, 0.5, low, high)
+    assert (refined >= low - 1e-6).all() and (refined <= high + 1e-6).all() and refined.abs().max() <= 1.0
+    assert "elite_q_after" in agent.actor_update(data)
+    off = ResidualAgent(6, CHUNK, dataclasses.replace(config, trust_region=0.0))
+    chunks = off.actor.sample(data["embedding"], data["base_chunk"], 5)
+    assert torch.equal(off.project(chunks, data["base_chunk"]), chunks)
+    with pytest.raises(MidasError, match="trust_region"):
+        ResidualAgent(6, CHUNK, dataclasses.replace(config, trust_region=-0.1))
 
 
 def test_success_bc_penalty_counts_only_rows_from_the_success_buffer():

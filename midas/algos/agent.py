@@ -102,7 +102,11 @@ class ResidualActorCritic(Agent):
             flat = self.actor.mean_action(embedding, base_chunk)
         else:
             flat = self.actor.sample(embedding, base_chunk, 1)[:, 0]
-        return flat.view(-1, *self.chunk_shape), base_noise
+        return self.project(flat[:, None], base_chunk)[:, 0].view(-1, *self.chunk_shape), base_noise
+
+    def project(self, chunks: torch.Tensor, base_chunk: torch.Tensor) -> torch.Tensor:
+        """The policy's chunks [B, K, C*A] from the actor's; identity unless a subclass bounds them (a trust region)."""
+        return chunks
 
     def modules(self) -> dict[str, torch.nn.Module]:
         return {"actor": self.actor, "critics": self.critics, "target_critics": self.target_critics}

@@ -39,6 +39,8 @@ class ResidualAgent(ResidualActorCritic):
             raise MidasError("stage2.distillation=nll needs the executed-chunk actor: expected stage2.residual_scale=0.")
         if config.collect_noise_std < 0:
             raise MidasError(f"stage2.collect_noise_std is {config.collect_noise_std}: expected a std >= 0.")
+        if config.trust_region < 0:
+            raise MidasError(f"stage2.trust_region is {config.trust_region}: expected 0 (off) or a radius > 0.")
         self.config, self.chunk_shape, self.gamma = config, tuple(chunk_shape), gamma
         self.grad_clip = config.grad_clip
         self.schedule = Schedule(config.warmup_env_steps, config.warmup_steps, config.warmup_updates,
@@ -51,13 +53,32 @@ class ResidualAgent(ResidualActorCritic):
                                       config.critic_layer_norm)
         self.target_critics = copy.deepcopy(self.critics).requires_grad_(False)
         self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr, fused=True)
+        self.trust_radius = None  # per action value [C*A]; inf where uncapped
+        if config.trust_region:
+            radius = torch.full(tuple(chunk_shape), float(config.trust_region))
+            if config.trust_region_gripper_free:
+                radius[:, -1] = float("inf")
+            self.trust_radius = radius.flatten()
         self.critic_optimizer = torch.optim.Adam(self.critics.parameters(), lr=config.critic_lr, fused=True)
+
+    # -- trust region (the paper's real-world PARL table) --------------------------------------------------------------
+    def trust_box(self, base_chunk: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """[low, high] per action value around each base chunk, inside [-1, 1]: each [B, 1, C*A]."""
+        base = base_chunk.flatten(1)[:, None]
+        return (base - self.trust_radius).clamp(min=-1.0), (base + self.trust_radius).clamp(max=1.0)
+
+    def project(self, chunks: torch.Tensor, base_chunk: torch.Tensor) -> torch.Tensor:
+        if self.trust_radius is None:
+            return chunks
+        low, high = self.trust_box(base_chunk)
+        return torch.maximum(torch.minimum(chunks, high), low)
 
     # -- updates -------------------------------------------------------------------------------------------------------
     def critic_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         """TD on the chunked MDP with a' ~ pi_res(. | s', a'_base), then Polyak on the targets."""
         with torch.no_grad():
-            next_chunk = self.actor.sample(batch["next_embedding"], batch["next_base_chunk"], 1)  # [B, 1, A']
+            next_chunk = self.project(self.actor.sample(batch["next_embedding"], batch["next_base_chunk"], 1),
+                                      batch["next_base_chunk"])  # [B, 1, A']
             next_q = self.target_critics(batch["next_embedding"], next_chunk)[..., 0]  # [J, B]
             target = td_target(batch["reward"], batch["discount"], batch["terminal"], next_q,
                                self.config.target_reduction)
@@ -79,9 +100,12 @@ class ResidualAgent(ResidualActorCritic):
         """PA-RL: N candidates from pi_res per state, top-M by mean Q, gradient ascent on Q, distil the refined elites."""
         c = self.config
         with torch.no_grad():
-            candidates = self.actor.sample(batch["embedding"], batch["base_chunk"], c.candidates)
+            candidates = self.project(self.actor.sample(batch["embedding"], batch["base_chunk"], c.candidates),
+                                      batch["base_chunk"])
+        box = self.trust_box(batch["base_chunk"]) if self.trust_radius is not None else (None, None)
+        # The distillation regresses the actor's unprojected mean onto the in-box elites, so it is pulled inside.
         refined, q_before, q_after = refine_elites(self.critics, batch["embedding"], candidates, c.elites,
-                                                   c.parl_steps, c.parl_step_size)
+                                                   c.parl_steps, c.parl_step_size, *box)
         loss = distillation_loss(self.actor, batch["embedding"], batch["base_chunk"], refined, c.distillation)
         metrics = {"actor_loss": loss.item(), "elite_q_before": q_before.mean().item(),
                    "elite_q_after": q_after.mean().item()}

@@ -43,9 +43,11 @@ def warmup_actor_loss(actor: ResidualActor, embedding: torch.Tensor, base_chunk:
 
 
 def refine_elites(critics: CriticEnsemble, embedding: torch.Tensor, candidates: torch.Tensor, elites: int,
-                  steps: int, step_size: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                  steps: int, step_size: float, low: torch.Tensor | None = None,
+                  high: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """PA-RL's action optimisation: keep the top-M of the K candidates by mean ensemble Q, then ``steps`` of
-    gradient ascent on the mean Q with ``step_size``, kept inside the action box [-1, 1].
+    gradient ascent on the mean Q with ``step_size``, kept inside the action box [-1, 1] or inside [low, high]
+    (tensors broadcastable to [B, M, A']: a trust region around the base chunk).
 
     Returns (refined elites [B, M, A'], their Q before refinement [B, M], after [B, M]).
     """
@@ -62,7 +64,8 @@ def refine_elites(critics: CriticEnsemble, embedding: torch.Tensor, candidates: 
             actions.requires_grad_(True)
             value = critics(state, actions).mean(dim=0).sum()
             (grad,) = torch.autograd.grad(value, actions)
-            actions = (actions.detach() + step_size * grad).clamp(-1.0, 1.0)
+            actions = actions.detach() + step_size * grad
+            actions = actions.clamp(-1.0, 1.0) if low is None else torch.maximum(torch.minimum(actions, high), low)
     finally:
         for p in critics.parameters():
             p.requires_grad_(True)
