@@ -74,6 +74,8 @@ METHODS: dict[str, Method] = {
                              overrides=("stage2.residual_scale=0.5",)),
     "midas-trust-region": Method("option: PA-RL trust region of 0.2 around the base chunk (the real-world table)",
                                  "rl", overrides=("stage2.trust_region=0.2",)),
+    "midas-trust-region-all": Method("option: the trust region of 0.2 on every action value, the gripper too", "rl",
+                                     overrides=("stage2.trust_region=0.2", "stage2.trust_region_gripper_free=false")),
     "dice-rl": Method("baseline: DICE-RL, additive residual with a filtered zero-residual penalty", "rl",
                       overrides=("stage2.algorithm=dice-rl",)),
     "dsrl": Method("baseline: DSRL, SAC in pi_base^K's initial-noise space", "rl", overrides=("stage2.algorithm=dsrl",)),
