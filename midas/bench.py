@@ -213,8 +213,19 @@ class Bench:
         path = self.result_path(task, method, seed)
         return record(task, method, seed, path, []) if path.exists() else None
 
-    def finished(self) -> list[dict[str, Any]]:
-        return [rec for job in self.jobs() if (rec := self.record_if_done(*job)) is not None]
+    def finished(self, merge: list[Path] = ()) -> list[dict[str, Any]]:
+        """Records of the finished runs of the grid; a cell without a finished run folder is taken from the per-run
+        JSON that this bench's results folder or one of ``merge`` (other benches' results folders) already holds."""
+        records = []
+        for job in self.jobs():
+            rec = self.record_if_done(*job)
+            if rec is None:
+                task, method, seed = job
+                saved = [d / "runs" / f"{task}-{method}-s{seed}.json" for d in [self.config.out, *merge]]
+                rec = next((read_record(p) for p in saved if p.exists()), None)
+            if rec is not None:
+                records.append(rec)
+        return records
 
     # -- aggregation ---------------------------------------------------------------------------------------------------
     def command_line(self) -> str:
@@ -243,6 +254,19 @@ class Bench:
                                                  "runs": records})
         for task in c.tasks:
             plot_curves([r for r in records if r["task"] == task], task, out / "curves" / f"{task}.png")
+
+
+def read_record(path: Path) -> dict[str, Any]:
+    """A per-run JSON that ``aggregate`` wrote, checked for the fields a table needs."""
+    try:
+        rec = json.loads(path.read_text())
+        if not isinstance(rec, dict) or not all(isinstance(rec.get(k), t) for k, t in [("task", str), ("method", str), ("seed", int),
+                                                          ("success_rate", (int, float))]):
+            raise ValueError("missing task, method, seed or success_rate")
+    except ValueError as error:
+        raise MidasError(f"{path} is not a per-run record of midas bench ({error}): expected the JSON that"
+                         " `midas bench` writes under RESULTS/runs/.") from error
+    return rec
 
 
 def record(task: str, method: str, seed: int, result: Path, commands: list[list[str]]) -> dict[str, Any]:

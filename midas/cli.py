@@ -313,9 +313,15 @@ def cmd_bench(args: argparse.Namespace) -> int:
                          out=out, runs=Path(args.runs or Path("runs", "bench", out.name)), num_demos=args.num_demos,
                          reset=args.reset, preset=args.preset, overrides=args.set or [], base=args.base,
                          episodes=args.episodes, workers=args.workers)
+    merge = [Path(d) for d in args.merge or []]
+    for folder in merge:
+        if not (folder / "runs").is_dir():
+            raise MidasError(f"--merge {folder} has no runs/ folder: expected the --out folder of a midas bench.")
+    if merge and not args.report_only:
+        raise MidasError("--merge only fills the table of --report-only: expected --report-only with it.")
     bench = Bench(config, quiet=args.quiet)
     if args.report_only:
-        bench.aggregate(bench.finished())
+        bench.aggregate(bench.finished(merge))
     else:
         bench.run()
     print((out / "table.md").read_text())
@@ -451,6 +457,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=50, help="evaluation episodes of every reported number")
     p.add_argument("--workers", type=int, default=2, help="runs at a time, each single-threaded")
     p.add_argument("--report-only", action="store_true", help="aggregate the finished runs, run nothing")
+    p.add_argument("--merge", action="append", metavar="RESULTS_DIR",
+                   help="with --report-only: another bench's --out folder whose per-run JSON fill the cells that have"
+                        " no finished run folder here (repeatable)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_bench)
 

@@ -52,6 +52,27 @@ def test_bench_unwritable_output(tmp_path, capsys):
     assert "Cannot write to folder" in capsys.readouterr().err
 
 
+def test_report_only_merges_the_records_of_other_benches(tmp_path, capsys):
+    other = tmp_path / "other"
+    (other / "runs").mkdir(parents=True)
+    record = {"task": "door-unlock", "method": "zero-shot", "seed": 0, "success_rate": 0.6, "episodes": 50}
+    (other / "runs" / "door-unlock-zero-shot-s0.json").write_text(json.dumps(record))
+    argv = ["bench", "--tasks", "door-unlock", "--methods", "zero-shot,bc", "--seeds", "0,", "--out",
+            str(tmp_path / "merged"), "--runs", str(tmp_path / "runs"), "--report-only", "--quiet"]
+    assert main(argv) == 0
+    assert "| door-unlock | - | - |" in (tmp_path / "merged" / "table.md").read_text()  # nothing finished here
+    assert main([*argv, "--merge", str(other)]) == 0
+    assert "| door-unlock | **60.0 ± 0.0** | - |" in (tmp_path / "merged" / "table.md").read_text()
+    (other / "runs" / "door-unlock-zero-shot-s0.json").write_text(json.dumps({"task": "door-unlock"}))
+    (tmp_path / "merged" / "runs" / "door-unlock-zero-shot-s0.json").unlink()
+    capsys.readouterr()
+    assert main([*argv, "--merge", str(other)]) == 2
+    assert "is not a per-run record" in capsys.readouterr().err
+    assert "60.0" in (tmp_path / "merged" / "table.md").read_text()  # the table written before is intact
+    assert main([*argv[:-2], "--merge", str(other)]) == 2  # --merge without --report-only
+    assert main([*argv, "--merge", str(tmp_path / "nowhere")]) == 2
+
+
 def test_table_is_mean_and_std_over_seeds_with_the_best_in_bold():
     records = [{"task": t, "method": m, "seed": s, "success_rate": v}
                for t, m, s, v in [("a", "bc", 0, 0.2), ("a", "bc", 1, 0.4), ("a", "midas", 0, 0.9), ("a", "midas", 1, 1.0),
