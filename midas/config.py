@@ -205,7 +205,9 @@ class StageIIConfig:
     trust_region: float = 0.0
     """PA-RL trust-region radius around the base chunk, per action value. 0: off (the simulation PARL table has none);
     the real-world PARL table uses 0.2 (joints; grippers uncapped). When on, the policy's chunks (executed, TD-target
-    and PA-RL candidates) and the refined elites are kept within [a_base - r, a_base + r]."""
+    and PA-RL candidates) and the refined elites are kept within [a_base - r, a_base + r]. Off in both presets; with
+    0.2 on the cpu preset, seed 0, door-lock went from 58 % (off) to 100 %, with pi_base^1 at 66 %
+    (results/bench-pilot/README.md)."""
     trust_region_gripper_free: bool = True
     """Leave the last action dimension (the gripper) uncapped by the trust region, as the real-world table does."""
     checkpoint_every: int = 1_000
