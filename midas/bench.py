@@ -260,8 +260,8 @@ def read_record(path: Path) -> dict[str, Any]:
     """A per-run JSON that ``aggregate`` wrote, checked for the fields a table needs."""
     try:
         rec = json.loads(path.read_text())
-        if not isinstance(rec, dict) or not all(isinstance(rec.get(k), t) for k, t in [("task", str), ("method", str), ("seed", int),
-                                                          ("success_rate", (int, float))]):
+        fields = [("task", str), ("method", str), ("seed", int), ("success_rate", (int, float))]
+        if not isinstance(rec, dict) or not all(isinstance(rec.get(k), t) for k, t in fields):
             raise ValueError("missing task, method, seed or success_rate")
     except ValueError as error:
         raise MidasError(f"{path} is not a per-run record of midas bench ({error}): expected the JSON that"

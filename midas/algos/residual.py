@@ -53,13 +53,13 @@ class ResidualAgent(ResidualActorCritic):
                                       config.critic_layer_norm)
         self.target_critics = copy.deepcopy(self.critics).requires_grad_(False)
         self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr, fused=True)
+        self.critic_optimizer = torch.optim.Adam(self.critics.parameters(), lr=config.critic_lr, fused=True)
         self.trust_radius = None  # per action value [C*A]; inf where uncapped
         if config.trust_region:
             radius = torch.full(tuple(chunk_shape), float(config.trust_region))
             if config.trust_region_gripper_free:
                 radius[:, -1] = float("inf")
             self.trust_radius = radius.flatten()
-        self.critic_optimizer = torch.optim.Adam(self.critics.parameters(), lr=config.critic_lr, fused=True)
 
     # -- trust region (the paper's real-world PARL table) --------------------------------------------------------------
     def trust_box(self, base_chunk: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
