@@ -70,8 +70,7 @@ class ResidualAgent(ResidualActorCritic):
     def project(self, chunks: torch.Tensor, base_chunk: torch.Tensor) -> torch.Tensor:
         if self.trust_radius is None:
             return chunks
-        low, high = self.trust_box(base_chunk)
-        return torch.maximum(torch.minimum(chunks, high), low)
+        return chunks.clamp(*self.trust_box(base_chunk))
 
     # -- updates -------------------------------------------------------------------------------------------------------
     def critic_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:

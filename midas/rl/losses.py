@@ -64,8 +64,8 @@ def refine_elites(critics: CriticEnsemble, embedding: torch.Tensor, candidates: 
             actions.requires_grad_(True)
             value = critics(state, actions).mean(dim=0).sum()
             (grad,) = torch.autograd.grad(value, actions)
-            actions = actions.detach() + step_size * grad
-            actions = actions.clamp(-1.0, 1.0) if low is None else torch.maximum(torch.minimum(actions, high), low)
+            actions = (actions.detach() + step_size * grad).clamp(-1.0 if low is None else low,
+                                                                  1.0 if high is None else high)
     finally:
         for p in critics.parameters():
             p.requires_grad_(True)
