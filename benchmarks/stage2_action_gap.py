@@ -1,0 +1,77 @@
+"""Stage II diagnosis: how far does the adapted policy's chunk sit from pi_base^K's, per action dimension?
+
+From a ``midas rl`` run folder (its latest checkpoint, copied first so the run is untouched): over states drawn from its
+replay (success-balanced, as the updates draw them), the gap, i.e. the mean |pi_RL chunk - base chunk|, for x, y, z
+and the gripper, and the share of arm values at the trust-region bound. With ``--episodes N``, also N evaluation
+episodes of pi_RL^K and of pi_base^K alone on the same initial states (the run's evaluation seed).
+
+Run:  python benchmarks/stage2_action_gap.py --run runs/bench/ml45/box-close/s1/midas-trust-region [--episodes 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import tempfile
+from pathlib import Path
+
+import torch
+
+from midas.algos.online import Stage2Run
+from midas.config import apply_overrides, get_preset
+from midas.envs.resets import parse_reset
+from midas.evaluation import EVAL_SEED_OFFSET, evaluate
+from midas.policies.loading import load_policy
+
+DIMENSIONS = ("x", "y", "z", "gripper")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--run", required=True, help="a midas rl run folder with a checkpoint (state/)")
+    parser.add_argument("--batches", type=int, default=8, help="replay batches to average over")
+    parser.add_argument("--episodes", type=int, default=0, help="evaluation episodes of pi_RL^K and pi_base^K (0: none)")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    saved = json.loads((Path(args.run) / "run.json").read_text())  # the midas rl arguments
+    tmp = Path(tempfile.mkdtemp())
+    try:
+        shutil.copytree(Path(args.run) / "state", tmp / "state")
+        shutil.copy(Path(args.run) / "metrics.jsonl", tmp / "metrics.jsonl")
+        config = apply_overrides(get_preset(saved["preset"]), saved["set"] or [])
+        run = Stage2Run(load_policy(saved["base"]), saved["task"], parse_reset(saved["reset"], saved["task"]), [],
+                        config, tmp, saved["seed"], quiet=True)
+        report(run, args)
+    finally:
+        shutil.rmtree(tmp)
+
+
+def report(run: Stage2Run, args: argparse.Namespace) -> None:
+    agent, radius = run.agent, run.config.stage2.trust_region
+    gaps, at_bound = [], []
+    for _ in range(args.batches):
+        batch = run._batch()
+        with torch.no_grad():
+            chunk, _ = agent.act(batch["embedding"], batch["base_chunk"], deterministic=True)
+        gap = (chunk - batch["base_chunk"].clamp(-1, 1)).abs()  # [B, C, A]
+        gaps.append(gap.mean((0, 1)))
+        if radius:
+            at_bound.append((gap[..., :3] > 0.99 * radius).float().mean())
+    gap = torch.stack(gaps).mean(0)
+    print(f"{run.task}, seed {run.seed}, after {run.counters.online_env_steps} online chunks"
+          f" (trust region {radius or 'off'}):")
+    print("| " + " | ".join(f"gap {d}" for d in DIMENSIONS) + " | arm values at the bound |")
+    print("|---" * (len(DIMENSIONS) + 1) + "|")
+    bound = f"{100 * torch.stack(at_bound).mean():.1f} %" if at_bound else "-"
+    print("| " + " | ".join(f"{g:.3f}" for g in gap.tolist()) + f" | {bound} |")
+    if args.episodes:
+        seed = EVAL_SEED_OFFSET + run.seed
+        for name, policy in (("pi_RL^K", run.policy()), ("pi_base^K", run.base.policy)):
+            result = evaluate(policy, run.task, args.episodes, run.reset, seed=seed, env_config=run.config.env,
+                              quiet=True)
+            print(f"{name}: {100 * result.success_rate:.0f} % of {args.episodes} episodes (evaluation seed {seed})")
+
+
+if __name__ == "__main__":
+    main()
