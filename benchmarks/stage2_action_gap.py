@@ -59,8 +59,9 @@ def report(run: Stage2Run, args: argparse.Namespace) -> None:
         if radius:
             at_bound.append((gap[..., :3] > 0.99 * radius).float().mean())
     gap = torch.stack(gaps).mean(0)
-    print(f"{run.task}, seed {run.seed}, after {run.counters.online_env_steps} online chunks"
-          f" (trust region {radius or 'off'}):")
+    gripper = "gripper free" if run.config.stage2.trust_region_gripper_free else "gripper capped too"
+    region = f"trust region {radius}, {gripper}" if radius else "no trust region"
+    print(f"{run.task}, seed {run.seed}, after {run.counters.online_env_steps} online chunks ({region}):")
     print("| " + " | ".join(f"gap {d}" for d in DIMENSIONS) + " | arm values at the bound |")
     print("|---" * (len(DIMENSIONS) + 1) + "|")
     bound = f"{100 * torch.stack(at_bound).mean():.1f} %" if at_bound else "-"

@@ -209,7 +209,9 @@ class StageIIConfig:
     0.2 on the cpu preset, seed 0, door-lock went from 58 % (off) to 100 %, with pi_base^1 at 66 %
     (results/bench-pilot/README.md)."""
     trust_region_gripper_free: bool = True
-    """Leave the last action dimension (the gripper) uncapped by the trust region, as the real-world table does."""
+    """Leave the last action dimension (the gripper) uncapped by the trust region, as the real-world table does. Here
+    the uncapped gripper is where the policy moves most (mean gap to the base chunk 0.31-0.76 at the end of a run,
+    against 0.06-0.10 for x, y, z; results/trust-region-gripper/README.md); false caps it too."""
     checkpoint_every: int = 1_000
     """Chunked env steps between resumable checkpoints (taken at the end of the episode that crosses it)."""
 
