@@ -34,6 +34,8 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=0, help="evaluation episodes of pi_RL^K and pi_base^K (0: none)")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    if not (Path(args.run) / "run.json").exists() or not (Path(args.run) / "state" / "state.json").exists():
+        raise SystemExit(f"{args.run}: expected a midas rl run folder with run.json and a checkpoint (state/).")
     saved = json.loads((Path(args.run) / "run.json").read_text())  # the midas rl arguments
     tmp = Path(tempfile.mkdtemp())
     try:
