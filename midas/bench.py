@@ -279,6 +279,9 @@ def record(task: str, method: str, seed: int, result: Path, commands: list[list[
         rows = [json.loads(line) for line in metrics.read_text().splitlines() if line]
         rec["curve"] = [{"env_steps": r["env_steps"], "primitive_steps": r["primitive_steps"],
                          "success_rate": r["success_rate"]} for r in rows if r.get("phase") == "eval"]
+        timed = [r["wall_s"] for r in rows if "wall_s" in r]  # runs from before wall_s was logged have none
+        if timed:
+            rec["wall_minutes"] = round((timed[-1] + data.get("seconds", 0.0)) / 60, 1)
     return rec
 
 
@@ -310,6 +313,25 @@ def table_lines(records: list[dict[str, Any]], tasks: list[str], methods: list[s
         lines.append(f"| {name} | " + " | ".join(text) + " |")
     if len({len(v) for v in by.values()}) > 1:
         lines += ["", "Unequal numbers of seeds: cells average the seeds finished so far."]
+    return lines + wall_clock_lines(records, tasks, methods)
+
+
+def wall_clock_lines(records: list[dict[str, Any]], tasks: list[str], methods: list[str]) -> list[str]:
+    """Minutes per run (training and final evaluation, as the run measured them), mean over the seeds that logged
+    it; nothing if no run did."""
+    timed = [r for r in records if "wall_minutes" in r]
+    methods = [m for m in methods if any(r["method"] == m for r in timed)]
+    if not methods:
+        return []
+    lines = ["", "Wall-clock per run, minutes (mean over the timed seeds, n); runs that shared the cores with"
+             " another run are slower than a run alone.", "",
+             "| task | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1) + "|"]
+    for task in tasks:
+        cells = []
+        for m in methods:
+            values = [r["wall_minutes"] for r in timed if r["task"] == task and r["method"] == m]
+            cells.append(f"{np.mean(values):.1f} (n={len(values)})" if values else "-")
+        lines.append(f"| {task} | " + " | ".join(cells) + " |")
     return lines
 
 

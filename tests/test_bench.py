@@ -27,8 +27,10 @@ def test_bench_runs_the_grid_and_resumes_without_redoing_finished_runs(tmp_path,
     midas_run = next(r for r in results["runs"] if r["method"] == "midas")
     assert midas_run["episodes"] == 2 and midas_run["curve"] and "midas rl" in midas_run["commands"][-1]
     assert (out / "curves" / "door-unlock.png").exists() and (out / "runs" / "door-unlock-midas-s0.json").exists()
+    bc_run = next(r for r in results["runs"] if r["method"] == "bc")
+    assert midas_run["wall_minutes"] >= 0 and "wall_minutes" not in bc_run  # the RL run timed itself
     table = (out / "table.md").read_text()
-    assert "| door-unlock |" in table and "| **average** |" in table
+    assert "| door-unlock |" in table and "| **average** |" in table and "Wall-clock per run" in table
     assert table.startswith("`midas bench --tasks door-unlock --methods zero-shot,bc,midas --seeds 0, ")
 
 
@@ -82,6 +84,18 @@ def test_table_is_mean_and_std_over_seeds_with_the_best_in_bold():
     assert lines[3] == "| b | **60.0 ± 0.0** | 50.0 ± 0.0 |"
     # average: per seed the mean over tasks (bc 40, 50; midas 70, 75), then mean +- std over seeds
     assert lines[4] == "| **average** | 45.0 ± 5.0 | **72.5 ± 2.5** |"
+    assert not any("Wall-clock" in line for line in lines)  # no run logged its time
+
+
+def test_wall_clock_table_averages_the_timed_runs_only():
+    records = [{"task": "a", "method": "midas", "seed": 0, "success_rate": 1.0, "wall_minutes": 20.0},
+               {"task": "a", "method": "midas", "seed": 1, "success_rate": 1.0, "wall_minutes": 30.0},
+               {"task": "a", "method": "midas", "seed": 2, "success_rate": 1.0},  # logged before wall_s existed
+               {"task": "a", "method": "bc", "seed": 0, "success_rate": 0.5}]
+    lines = table_lines(records, ["a", "b"], ["bc", "midas"])
+    start = next(i for i, line in enumerate(lines) if line.startswith("Wall-clock"))
+    assert lines[start + 2] == "| task | midas |"  # bc has no timed run: no column
+    assert lines[start + 4:] == ["| a | 25.0 (n=2) |", "| b | - |"]
 
 
 TINY_BASELINES = ["dice_rl.hidden=[16,16]", "dice_rl.bottleneck_dim=8", "dice_rl.num_critics=2",

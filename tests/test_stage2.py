@@ -40,6 +40,8 @@ def test_tiny_stage2_run_end_to_end(tiny_base, door_unlock_demo, tmp_path):
     demo_chunks = -(-door_unlock_demo.length // 10)
     assert len(run.replay.main) == demo_chunks + 5 * (run.counters.episodes)
     assert (tmp_path / "run/learning_curve.png").exists() and (tmp_path / "run/final_eval.json").exists()
+    walls = [r["wall_s"] for r in rows]
+    assert walls == sorted(walls) and walls[-1] > 0
 
 
 def test_resume_reaches_the_same_state(tiny_base, door_unlock_demo, tmp_path):
@@ -51,7 +53,9 @@ def test_resume_reaches_the_same_state(tiny_base, door_unlock_demo, tmp_path):
     state["counters"]["phase"] = "online"  # as if killed right after that checkpoint
     (tmp_path / "split/state/state.json").write_text(json.dumps(state))
     resumed = make_run(tiny_base, door_unlock_demo, tmp_path / "split", seed=1)
+    assert resumed.counters.wall_seconds == state["counters"]["wall_seconds"] > 0
     resumed.train()
+    assert resumed.wall_seconds() > state["counters"]["wall_seconds"]  # the resumed invocation adds its own time
     a, b = full.agent.tensors(), resumed.agent.tensors()
     for name in a:
         torch.testing.assert_close(b[name], a[name], rtol=0, atol=0, msg=name)

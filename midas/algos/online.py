@@ -20,6 +20,7 @@ Run folder: ``config.json``, ``metrics.jsonl`` (one line per episode and per eva
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -115,6 +116,7 @@ class Counters:
     next_checkpoint: int = 0
     critic_updates_owed: float = 0.0  # fractional updates per step carry over between episodes
     actor_updates_owed: float = 0.0
+    wall_seconds: float = 0.0  # training wall-clock up to the last checkpoint, summed over resumed invocations
 
 
 class Stage2Run:
@@ -136,6 +138,7 @@ class Stage2Run:
         self.agent = make_agent(config, base_policy.embed_dim, self.chunk_shape)
         self.replay = SuccessBalancedReplay(stage2_spec(39, base_policy.embed_dim, self.chunk_shape), config.replay)
         self.counters = Counters(next_eval=0, next_checkpoint=config.stage2.checkpoint_every)
+        self._clock = time.monotonic()  # wall_seconds counts from here (and from the checkpoint's value on resume)
         if (self.run_dir / "state" / "state.json").exists():
             self._load()
         else:
@@ -280,9 +283,15 @@ class Stage2Run:
 
     def _log(self, row: dict[str, Any]) -> None:
         row = {"env_steps": self.counters.env_steps, "online_env_steps": self.counters.online_env_steps,
-               "primitive_steps": self.counters.primitive_steps, "episode": self.counters.episodes, **row}
+               "primitive_steps": self.counters.primitive_steps, "episode": self.counters.episodes,
+               "wall_s": round(self.wall_seconds(), 1), **row}
         self.log.write(json.dumps(row) + "\n")
         self.log.flush()
+
+    def wall_seconds(self) -> float:
+        """Seconds of collection, warmup, online RL and curve evaluations so far (time lost after a checkpoint to an
+        interruption is not counted; the work redone after resuming is)."""
+        return self.counters.wall_seconds + time.monotonic() - self._clock
 
     def policy(self) -> AdaptedPolicy:
         return AdaptedPolicy(self.base, self.agent)
@@ -304,6 +313,7 @@ class Stage2Run:
 
     # -- persistence ---------------------------------------------------------------------------------------------------
     def _save(self) -> None:
+        self.counters.wall_seconds, self._clock = self.wall_seconds(), time.monotonic()
         tensors = self.agent.tensors()
         metrics = self.run_dir / "metrics.jsonl"
         logged = len(metrics.read_text().splitlines()) if metrics.exists() else 0
@@ -333,6 +343,7 @@ class Stage2Run:
         self.rng.bit_generator.state = meta["numpy_rng"]
         self.replay.load(folder / "replay")
         self.counters = Counters(**meta["counters"])
+        self._clock = time.monotonic()
         metrics = self.run_dir / "metrics.jsonl"
         if metrics.exists():  # drop what was logged after the checkpoint
             lines = metrics.read_text().splitlines()[:meta["metrics_lines"]]
