@@ -11,7 +11,7 @@ columns differ only in the method. Each step is a ``midas`` CLI call with its lo
 
 A finished step is skipped and an interrupted RL run continues with ``--resume``, so running the same bench again
 completes it. ``aggregate`` writes ``table.md`` (rows tasks and their average, columns methods, mean +- std over seeds,
-best in bold), ``curves/TASK.png`` (success against env steps, mean line and std band per method), ``results.json``
+best in bold), ``curves/TASK.png`` (success against env steps, mean line, std band and thin per-seed lines per method), ``results.json``
 and ``runs/*.json`` (one per run: its final evaluation, curve and commands).
 """
 
@@ -336,7 +336,8 @@ def wall_clock_lines(records: list[dict[str, Any]], tasks: list[str], methods: l
 
 
 def plot_curves(records: list[dict[str, Any]], task: str, path: Path) -> None:
-    """Success against env steps: per RL method the mean over seeds and a std band; evaluation rows as lines."""
+    """Success against env steps: per RL method the mean over seeds, a std band and each seed's curve thin;
+    evaluation rows as lines."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -359,6 +360,10 @@ def plot_curves(records: list[dict[str, Any]], task: str, path: Path) -> None:
         x = np.mean([[p["primitive_steps"] for p in c[:n]] for c in curves], axis=0)
         y = 100 * np.array([[p["success_rate"] for p in c[:n]] for c in curves])
         ax.plot(x, y.mean(0), color=color, marker="o", ms=3, label=f"{method} (n={len(curves)})")
+        if len(curves) > 1:  # each seed too: single evaluations swing, and the band alone hides how
+            for c in curves:
+                ax.plot([p["primitive_steps"] for p in c], [100 * p["success_rate"] for p in c], color=color, lw=0.6,
+                        alpha=0.35)
         ax.fill_between(x, y.mean(0) - y.std(0), y.mean(0) + y.std(0), color=color, alpha=0.2)
     ax.set_xlabel("environment steps (primitive, incl. warmup rollouts)")
     ax.set_ylabel("success %")
