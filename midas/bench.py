@@ -11,8 +11,8 @@ columns differ only in the method. Each step is a ``midas`` CLI call with its lo
 
 A finished step is skipped and an interrupted RL run continues with ``--resume``, so running the same bench again
 completes it. ``aggregate`` writes ``table.md`` (rows tasks and their average, columns methods, mean +- std over seeds,
-best in bold), ``curves/TASK.png`` (success against env steps, mean line, std band and thin per-seed lines per method), ``results.json``
-and ``runs/*.json`` (one per run: its final evaluation, curve and commands).
+best in bold), ``curves/TASK.png`` (success against env steps, mean line, std band and thin per-seed lines per
+method), ``results.json`` and ``runs/*.json`` (one per run: its final evaluation, curve, commands and minutes).
 """
 
 from __future__ import annotations

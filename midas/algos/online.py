@@ -138,7 +138,6 @@ class Stage2Run:
         self.agent = make_agent(config, base_policy.embed_dim, self.chunk_shape)
         self.replay = SuccessBalancedReplay(stage2_spec(39, base_policy.embed_dim, self.chunk_shape), config.replay)
         self.counters = Counters(next_eval=0, next_checkpoint=config.stage2.checkpoint_every)
-        self._clock = time.monotonic()  # wall_seconds counts from here (and from the checkpoint's value on resume)
         if (self.run_dir / "state" / "state.json").exists():
             self._load()
         else:
@@ -155,6 +154,7 @@ class Stage2Run:
             atomic_write_json(self.run_dir / "config.json", {"task": self.task, "seed": seed,
                                                             "reset": reset.describe(), "demos": len(demos),
                                                             "config": config.to_dict()})
+        self._clock = time.monotonic()  # wall_seconds counts from here, on top of the checkpoint's value on resume
 
     # -- data ----------------------------------------------------------------------------------------------------------
     def _batch(self, source: str = "mixed") -> dict[str, torch.Tensor]:
@@ -343,7 +343,6 @@ class Stage2Run:
         self.rng.bit_generator.state = meta["numpy_rng"]
         self.replay.load(folder / "replay")
         self.counters = Counters(**meta["counters"])
-        self._clock = time.monotonic()
         metrics = self.run_dir / "metrics.jsonl"
         if metrics.exists():  # drop what was logged after the checkpoint
             lines = metrics.read_text().splitlines()[:meta["metrics_lines"]]
