@@ -1,6 +1,7 @@
 """The RL baselines (DSRL, DICE-RL) and the MiDAS ablations on the shared Stage II loop."""
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -224,10 +225,15 @@ def test_filtered_bc_keeps_only_successes_cumulatively_and_resumes(tiny_base, do
     resumed = filtered_bc.FilteredBCRun(tmp_path / "bc", demo.task, FixedReset(tuple(demo.config)), [demo], config,
                                         tmp_path / "fbc", seed=0, quiet=True)
     assert resumed.state["round"] == 1
+    first_round_seconds = resumed.state["wall_seconds"]
+    assert first_round_seconds > 0
     result = resumed.train()
     assert trained_on[-1] == [demo.seed, 8, 8] and resumed.state["kept"] == 2  # cumulative; failures never kept
     assert result["success_rate"] == 0.5 and (tmp_path / "fbc/policy/config.json").exists()
     assert len(trained_on) == 2  # the resumed run did not redo round 0
+    rows = [json.loads(line) for line in (tmp_path / "fbc/metrics.jsonl").read_text().splitlines()]
+    walls = [r["wall_s"] for r in rows]
+    assert walls == sorted(walls) and walls[-1] >= round(first_round_seconds, 1)  # the resumed clock adds on
 
 
 @pytest.mark.parametrize("field, value", [("collect_noise_std", -0.1), ("residual_scale", -0.5)])

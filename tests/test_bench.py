@@ -113,7 +113,7 @@ def test_bench_runs_the_baselines_side_by_side(tmp_path, tiny_base):
     assert main(argv) == 0
     results = {r["method"]: r for r in json.loads((out / "results.json").read_text())["runs"]}
     assert sorted(results) == ["dice-rl", "dsrl", "filtered-bc"]
-    assert all(r["episodes"] == 2 and r["curve"] for r in results.values())
+    assert all(r["episodes"] == 2 and r["curve"] and r["wall_minutes"] >= 0 for r in results.values())
     assert "midas filtered-bc" in results["filtered-bc"]["commands"][-1]
     assert "stage2.algorithm=dsrl" in results["dsrl"]["commands"][-1]
     saved = json.loads((runs / "door-unlock" / "s0" / "dice-rl" / "config.json").read_text())

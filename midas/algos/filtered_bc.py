@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import shutil
+import time
 from pathlib import Path
 from typing import Any
 
@@ -57,13 +58,16 @@ class FilteredBCRun:
                                  " expected successful demos of the task.")
         self.demos = demos
         self.state_path = self.run_dir / "state.json"
-        self.state: dict[str, Any] = {"round": 0, "env_steps": 0, "primitive_steps": 0, "episodes": 0, "kept": 0}
+        # wall_seconds: the finished rounds' wall-clock, summed over resumed invocations (like the online loop's)
+        self.state: dict[str, Any] = {"round": 0, "env_steps": 0, "primitive_steps": 0, "episodes": 0, "kept": 0,
+                                      "wall_seconds": 0.0}
         if self.state_path.exists():
-            self.state = json.loads(self.state_path.read_text())
+            self.state = {"wall_seconds": 0.0, **json.loads(self.state_path.read_text())}
         else:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             atomic_write_json(self.run_dir / "config.json", {"task": task, "seed": seed, "reset": reset.describe(),
                                                             "demos": len(demos), "config": config.to_dict()})
+        self._clock = time.monotonic()  # restarted by train(); run_round() alone counts from here
 
     def policy_folder(self) -> Path:
         return self.run_dir / "policy" if self.state["round"] > 0 else self.stage1_folder
@@ -76,9 +80,13 @@ class FilteredBCRun:
 
     def _log(self, row: dict[str, Any]) -> None:
         row = {"env_steps": self.state["env_steps"], "primitive_steps": self.state["primitive_steps"],
-               "episode": self.state["episodes"], "round": self.state["round"], **row}
+               "episode": self.state["episodes"], "round": self.state["round"],
+               "wall_s": round(self.wall_seconds(), 1), **row}
         with (self.run_dir / "metrics.jsonl").open("a") as log:
             log.write(json.dumps(row) + "\n")
+
+    def wall_seconds(self) -> float:
+        return self.state["wall_seconds"] + time.monotonic() - self._clock
 
     def _evaluate(self, policy, episodes: int) -> dict[str, Any]:
         return evaluate(policy, self.task, episodes, self.reset, seed=EVAL_SEED_OFFSET + self.seed,
@@ -86,6 +94,7 @@ class FilteredBCRun:
 
     def train(self) -> dict[str, Any]:
         f = self.config.filtered_bc
+        self._clock = time.monotonic()
         with tqdm(total=f.rounds, initial=self.state["round"], desc="filtered BC", unit="round",
                   disable=self.quiet) as bar:
             while self.state["round"] < f.rounds:
@@ -124,6 +133,7 @@ class FilteredBCRun:
                                                                                  for ep in rollouts),
                           primitive_steps=self.state["primitive_steps"] + sum(ep.length for ep in rollouts),
                           episodes=self.state["episodes"] + len(rollouts), kept=len(kept))
+        self.state["wall_seconds"], self._clock = self.wall_seconds(), time.monotonic()
         self._log({"phase": "round", "round_successes": sum(ep.success for ep in rollouts), "kept": len(kept)})
         atomic_write_json(self.state_path, self.state)
         shutil.rmtree(train_dir, ignore_errors=True)
