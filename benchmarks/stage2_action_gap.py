@@ -3,7 +3,8 @@
 From a ``midas rl`` run folder (its latest checkpoint, copied first so the run is untouched): over states drawn from its
 replay (success-balanced, as the updates draw them), the gap, i.e. the mean |pi_RL chunk - base chunk|, for x, y, z
 and the gripper, and the share of arm values at the trust-region bound. With ``--episodes N``, also N evaluation
-episodes of pi_RL^K and of pi_base^K alone on the same initial states (the run's evaluation seed).
+episodes on the same initial states (the run's evaluation seed) of pi_RL^K (the actor's mean chunk, as evaluations
+act), of pi_RL^K sampling its chunks (as the online episodes act) and of pi_base^K alone.
 
 Run:  python benchmarks/stage2_action_gap.py --run runs/bench/ml45/box-close/s1/midas-trust-region [--episodes 20]
 """
@@ -70,7 +71,8 @@ def report(run: Stage2Run, args: argparse.Namespace) -> None:
     print("| " + " | ".join(f"{g:.3f}" for g in gap.tolist()) + f" | {bound} |")
     if args.episodes:
         seed = EVAL_SEED_OFFSET + run.seed
-        for name, policy in (("pi_RL^K", run.policy()), ("pi_base^K", run.base.policy)):
+        for name, policy in (("pi_RL^K", run.policy()), ("pi_RL^K sampling", run.policy(deterministic=False)),
+                             ("pi_base^K", run.base.policy)):
             result = evaluate(policy, run.task, args.episodes, run.reset, seed=seed, env_config=run.config.env,
                               quiet=True)
             print(f"{name}: {100 * result.success_rate:.0f} % of {args.episodes} episodes (evaluation seed {seed})")

@@ -69,10 +69,11 @@ class FrozenBase:
 
 
 class AdaptedPolicy:
-    """pi_RL^K for evaluation: the base chunk from the given noise, then the agent's deterministic action."""
+    """pi_RL^K for evaluation: the base chunk from the given noise, then the agent's deterministic action (or, with
+    ``deterministic=False``, a sample of it, as the online episodes act)."""
 
-    def __init__(self, base: FrozenBase, agent: Agent):
-        self.base, self.agent = base, agent
+    def __init__(self, base: FrozenBase, agent: Agent, deterministic: bool = True):
+        self.base, self.agent, self.deterministic = base, agent, deterministic
         self.noise_shape = base.policy.noise_shape
         self.chunk_size = base.policy.chunk_size
 
@@ -81,7 +82,7 @@ class AdaptedPolicy:
         embedding = self.base.policy.embed(obs)
         base_chunk = self.base.policy.sample(obs, noise)
         chunk, _ = self.agent.act(embedding, base_chunk, noise, lambda n: self.base.policy.sample(obs, n),
-                                  deterministic=True)
+                                  deterministic=self.deterministic)
         return chunk
 
 
@@ -293,8 +294,8 @@ class Stage2Run:
         interruption is not counted; the work redone after resuming is)."""
         return self.counters.wall_seconds + time.monotonic() - self._clock
 
-    def policy(self) -> AdaptedPolicy:
-        return AdaptedPolicy(self.base, self.agent)
+    def policy(self, deterministic: bool = True) -> AdaptedPolicy:
+        return AdaptedPolicy(self.base, self.agent, deterministic)
 
     def _evaluate(self, episodes: int) -> dict[str, Any]:
         result = evaluate(self.policy(), self.task, episodes, self.reset, seed=EVAL_SEED_OFFSET + self.seed,
