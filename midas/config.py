@@ -419,7 +419,7 @@ CPU_STAGE1_TRAIN = FlowTrainConfig(steps=2_000, batch_size=32, peak_lr=1e-4, min
 # Stage II on 2 cores. At the paper's sizes one PA-RL actor update (64 states x 8 elites x 30 ascent steps through 10
 # critics) takes ~1.9 s here and 10 run per chunk, so a chunk costs ~20 s of updates (results/stage2/update_cost.md).
 # These sizes keep the method's structure (same networks, ensemble, PA-RL, success balancing, warmup) and cut counts;
-# measured (wall_s in metrics.jsonl): 22 min per task alone with 2 threads (door-lock), 43-45 min single-threaded
+# measured (wall_s in metrics.jsonl): 22 min per task alone with 2 threads (door-lock), 43-50 min single-threaded
 # beside a second run, of which collecting B_warm takes 10-15 s, the warmup 1.5-3 min and the 3,000 online chunks the
 # rest.
 CPU_STAGE2_OVERRIDES: dict[str, Any] = dict(

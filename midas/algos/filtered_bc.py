@@ -67,7 +67,7 @@ class FilteredBCRun:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             atomic_write_json(self.run_dir / "config.json", {"task": task, "seed": seed, "reset": reset.describe(),
                                                             "demos": len(demos), "config": config.to_dict()})
-        self._clock = time.monotonic()  # restarted by train(); run_round() alone counts from here
+        self._clock = time.monotonic()  # wall_seconds counts from here, on top of the saved value on resume
 
     def policy_folder(self) -> Path:
         return self.run_dir / "policy" if self.state["round"] > 0 else self.stage1_folder
@@ -94,7 +94,6 @@ class FilteredBCRun:
 
     def train(self) -> dict[str, Any]:
         f = self.config.filtered_bc
-        self._clock = time.monotonic()
         with tqdm(total=f.rounds, initial=self.state["round"], desc="filtered BC", unit="round",
                   disable=self.quiet) as bar:
             while self.state["round"] < f.rounds:
