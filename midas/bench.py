@@ -287,15 +287,17 @@ def record(task: str, method: str, seed: int, result: Path, commands: list[list[
 
 def table_lines(records: list[dict[str, Any]], tasks: list[str], methods: list[str]) -> list[str]:
     """Markdown shaped like the paper's Table 1: success % mean +- std over seeds, the best of each row in bold."""
+    by: dict[tuple[str, str], list[float]] = {}
+    for r in records:
+        by.setdefault((r["task"], r["method"]), []).append(r["success_rate"])
+    most = max((len(v) for v in by.values()), default=0)
+
     def cell(values: list[float]) -> tuple[float, str]:
         if not values:
             return -1.0, "-"
         mean, std = 100 * float(np.mean(values)), 100 * float(np.std(values))
-        return mean, f"{mean:.1f} ± {std:.1f}"
-
-    by: dict[tuple[str, str], list[float]] = {}
-    for r in records:
-        by.setdefault((r["task"], r["method"]), []).append(r["success_rate"])
+        seeds = f" (n={len(values)})" if len(values) < most else ""  # a cell with fewer seeds than the others says so
+        return mean, f"{mean:.1f} ± {std:.1f}{seeds}"
     lines = ["| task | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1) + "|"]
     rows = [(t, {m: by.get((t, m), []) for m in methods}) for t in tasks]
     # the average row: per seed the mean over tasks, then mean +- std over the seeds that hold every task
@@ -312,7 +314,8 @@ def table_lines(records: list[dict[str, Any]], tasks: list[str], methods: list[s
         text = [f"**{s}**" if mean == best and mean >= 0 else s for mean, s in cells]
         lines.append(f"| {name} | " + " | ".join(text) + " |")
     if len({len(v) for v in by.values()}) > 1:
-        lines += ["", "Unequal numbers of seeds: cells average the seeds finished so far."]
+        lines += ["", f"Unequal numbers of seeds: cells average the seeds finished so far; (n=k) marks a cell of"
+                      f" k < {most} seeds."]
     return lines + wall_clock_lines(records, tasks, methods)
 
 

@@ -87,6 +87,15 @@ def test_table_is_mean_and_std_over_seeds_with_the_best_in_bold():
     assert not any("Wall-clock" in line for line in lines)  # no run logged its time
 
 
+def test_table_marks_cells_with_fewer_seeds():
+    records = [{"task": "a", "method": "bc", "seed": s, "success_rate": 0.5} for s in range(3)]
+    records += [{"task": "a", "method": "midas", "seed": 0, "success_rate": 0.8}]
+    lines = table_lines(records, ["a"], ["bc", "midas"])
+    assert lines[2] == "| a | 50.0 ± 0.0 | **80.0 ± 0.0 (n=1)** |"
+    assert lines[3] == "| **average** | 50.0 ± 0.0 | **80.0 ± 0.0 (n=1)** |"
+    assert any("k < 3 seeds" in line for line in lines)
+
+
 def test_wall_clock_table_averages_the_timed_runs_only():
     records = [{"task": "a", "method": "midas", "seed": 0, "success_rate": 1.0, "wall_minutes": 20.0},
                {"task": "a", "method": "midas", "seed": 1, "success_rate": 1.0, "wall_minutes": 30.0},
