@@ -223,10 +223,30 @@ def _resume_args(args: argparse.Namespace, command: str) -> None:
     atomic_write_json(out / "run.json", {k: getattr(args, k) for k in keys if hasattr(args, k)})
 
 
+def _extend_run(args: argparse.Namespace) -> None:
+    """Record a new online budget for a resumed run in its run.json, so that later resumes keep it."""
+    from midas.io import atomic_write_json
+
+    if not args.resume:
+        raise MidasError("--online-env-steps continues an existing run: expected --resume RUN_DIR (for a new run use"
+                         " --set stage2.online_env_steps=N).")
+    state = Path(args.resume) / "state" / "state.json"
+    done = json.loads(state.read_text())["counters"]["online_env_steps"] if state.exists() else 0
+    if args.online_env_steps <= done:
+        raise MidasError(f"--online-env-steps {args.online_env_steps}: the run in {args.resume!r} already has {done}"
+                         " online chunks; expected more.")
+    args.set = [item for item in (args.set or []) if not item.startswith("stage2.online_env_steps=")]
+    args.set.append(f"stage2.online_env_steps={args.online_env_steps}")
+    saved = json.loads((Path(args.resume) / "run.json").read_text())
+    atomic_write_json(Path(args.resume) / "run.json", saved | {"set": args.set})
+
+
 def cmd_rl(args: argparse.Namespace) -> int:
     if not args.resume and not args.demos:
         raise MidasError("--demos is required: expected the dataset of the K demonstrations (from midas demos).")
     _resume_args(args, "rl")
+    if args.online_env_steps is not None:
+        _extend_run(args)
     result = _stage2(Path(args.out), args.base, args.task, args.demos, args.reset, _config(args.preset, args.set),
                      args.seed, args.quiet)
     print(f"{args.task}: Stage II success {100 * result['success_rate']:.1f} % over {result['episodes']} episodes"
@@ -433,6 +453,10 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--reset", default=DEFAULT_RESET, help="reset distribution of demos, training and evaluation")
         p.add_argument("--out", default=None, help="run folder (must be new)")
         p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue an interrupted run")
+        if name == "rl":
+            p.add_argument("--online-env-steps", type=int, default=None, metavar="N",
+                           help="with --resume: continue the run (finished or not) to N online chunks; a finished"
+                                " run's final evaluation is kept as final_eval_<chunks>.json")
         p.add_argument("--preset", default="cpu", help="hyper-parameter preset: paper or cpu")
         p.add_argument("--set", action="append", default=None, metavar="SECTION.FIELD=VALUE",
                        help="override one config value (repeatable), e.g. --set stage2.online_env_steps=2000")

@@ -115,6 +115,26 @@ def test_adapt_end_to_end_and_resume(tmp_path, tiny_base, capsys):
     assert json.loads((out / "summary.json").read_text()) == summary
 
 
+def test_rl_online_env_steps_extends_a_finished_run(tmp_path, tiny_base, capsys):
+    demos = tmp_path / "demos"
+    assert main(["demos", "--task", "door-unlock", "--num", "1", "--reset", "fixed", "--out", str(demos), "--quiet"]) == 0
+    out = tmp_path / "rl"
+    stage2 = [a for s in TINY_ADAPT if s.startswith(("stage2.", "env.", "replay.")) for a in ("--set", s)]
+    assert main(["rl", "--task", "door-unlock", "--demos", str(demos), "--base", str(tiny_base), "--reset", "fixed",
+                 "--out", str(out), "--quiet", *stage2]) == 0
+    capsys.readouterr()
+    assert main(["rl", "--online-env-steps", "5", "--task", "door-unlock", "--demos", str(demos),
+                 "--out", str(tmp_path / "new")]) == 2
+    assert "expected --resume RUN_DIR" in capsys.readouterr().err
+    assert main(["rl", "--resume", str(out), "--online-env-steps", "5", "--quiet"]) == 2
+    assert "already has 5 online chunks" in capsys.readouterr().err
+    assert main(["rl", "--resume", str(out), "--online-env-steps", "10", "--quiet"]) == 0
+    state = json.loads((out / "state" / "state.json").read_text())
+    assert state["counters"]["online_env_steps"] == 10 and state["counters"]["phase"] == "done"
+    assert (out / "final_eval_5.json").exists() and (out / "final_eval.json").exists()
+    assert "stage2.online_env_steps=10" in json.loads((out / "run.json").read_text())["set"]
+
+
 def test_bad_override_is_one_sentence(tmp_path, capsys):
     assert main(["rl", "--task", "door-unlock", "--demos", str(tmp_path), "--out", str(tmp_path / "x"),
                  "--set", "stage2.no_such_field=1"]) == 2

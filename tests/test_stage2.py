@@ -63,6 +63,26 @@ def test_resume_reaches_the_same_state(tiny_base, door_unlock_demo, tmp_path):
     np.testing.assert_array_equal(full.replay.main.arrays()["chunk"], resumed.replay.main.arrays()["chunk"])
 
 
+def test_extending_a_finished_run_matches_a_longer_run(tiny_base, door_unlock_demo, tmp_path):
+    make_run(tiny_base, door_unlock_demo, tmp_path / "full", tiny_config(online_env_steps=20), seed=1).train()
+    make_run(tiny_base, door_unlock_demo, tmp_path / "split", tiny_config(online_env_steps=10), seed=1).train()
+    first_final = json.loads((tmp_path / "split/final_eval.json").read_text())
+    extended = make_run(tiny_base, door_unlock_demo, tmp_path / "split", tiny_config(online_env_steps=20), seed=1)
+    assert extended.counters.phase == "online"
+    extended.train()
+    assert json.loads((tmp_path / "split/final_eval_10.json").read_text()) == first_final
+    assert (tmp_path / "split/final_eval.json").exists()
+    saved = json.loads((tmp_path / "split/config.json").read_text())
+    assert saved["config"]["stage2"]["online_env_steps"] == 20
+
+    def rows(name):  # the same episodes and evaluations at the same counters, whatever the wall-clock
+        lines = (tmp_path / name / "metrics.jsonl").read_text().splitlines()
+        return [{k: v for k, v in json.loads(line).items() if k != "wall_s"} for line in lines]
+
+    assert rows("split") == rows("full")
+    assert sum(r["phase"] == "eval" for r in rows("split")) == 3  # at 0, 10 and 20 online chunks
+
+
 def test_base_with_another_chunk_length_is_refused(tiny_base, door_unlock_demo, tmp_path):
     config = dataclasses.replace(tiny_config(), env=EnvConfig(chunk_size=8, max_episode_steps=50))
     with pytest.raises(MidasError, match="chunks of shape"):

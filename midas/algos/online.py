@@ -141,6 +141,8 @@ class Stage2Run:
         self.counters = Counters(next_eval=0, next_checkpoint=config.stage2.checkpoint_every)
         if (self.run_dir / "state" / "state.json").exists():
             self._load()
+            if self.counters.phase == "done" and self.counters.online_env_steps < config.stage2.online_env_steps:
+                self._reopen()
         else:
             for episode in demos:
                 if not episode.success or episode.task != self.task:
@@ -348,6 +350,22 @@ class Stage2Run:
         if metrics.exists():  # drop what was logged after the checkpoint
             lines = metrics.read_text().splitlines()[:meta["metrics_lines"]]
             atomic_write_text(metrics, "".join(line + "\n" for line in lines))
+
+    def _reopen(self) -> None:
+        """Continue a finished run to a larger ``stage2.online_env_steps``, as if it had been started with it.
+
+        The finished run's last curve evaluation stands in for the one an uninterrupted run makes at the same point;
+        its final evaluation is kept as ``final_eval_<online chunks>.json`` and the new one is written at the new end.
+        """
+        done_at = self.counters.online_env_steps
+        if done_at >= self.counters.next_eval:
+            self.counters.next_eval += self.config.stage2.eval_every
+        self.counters.phase = "online"
+        previous = self.run_dir / "final_eval.json"
+        if previous.exists():
+            previous.replace(self.run_dir / f"final_eval_{done_at}.json")
+        saved = json.loads((self.run_dir / "config.json").read_text())
+        atomic_write_json(self.run_dir / "config.json", saved | {"config": self.config.to_dict()})
 
     def plot(self) -> None:
         name = {"midas": "MiDAS Stage II", "dice-rl": "DICE-RL", "dsrl": "DSRL"}.get(self.config.stage2.algorithm)
