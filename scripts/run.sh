@@ -1,13 +1,24 @@
 #!/usr/bin/env bash
-# Quick start, main job on the embedded default: set up; collect one scripted demonstration of the held-out task
-# door-lock at full randomization; evaluate the shipped generalist zero-shot; Stage I (LoRA behaviour cloning, cpu
-# preset) on the demonstration; evaluate pi_base^1. 50 episodes each. (Becomes `midas adapt` once Stage II has results.)
+# Quick start, main job on the embedded default: set up, evaluate the shipped generalist zero-shot on the held-out task
+# door-lock, then `midas adapt`: one scripted demonstration at full randomization, Stage I (LoRA behaviour cloning),
+# evaluation of pi_base^1, Stage II (MiDAS with the PA-RL trust region of the paper's real-world table, cpu preset) and
+# the final evaluation, 50 episodes each. About 23 minutes alone on 2 CPU cores; run it again to resume or to reprint.
+# QUICK=1 stops after Stage I and its evaluation (about 2 minutes).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
+midas=.venv/bin/midas
 out=runs/quickstart
-rm -rf "$out"
-.venv/bin/midas demos --task door-lock --num 1 --seed 0 --reset full --out "$out/demos"
-.venv/bin/midas eval --task door-lock --episodes 50 --reset full --seed 1000 --json "$out/zero_shot.json"
-.venv/bin/midas bc --task door-lock --demos "$out/demos" --out "$out/bc"
-.venv/bin/midas eval --policy "$out/bc" --task door-lock --episodes 50 --reset full --seed 1000 --json "$out/bc_eval.json"
+mkdir -p "$out"
+if [ ! -f "$out/zero_shot.json" ]; then
+  "$midas" eval --task door-lock --episodes 50 --reset full --seed 1000 --json "$out/zero_shot.json"
+fi
+if [ "${QUICK:-0}" = 1 ]; then
+  [ -f "$out/demos/meta/info.json" ] || "$midas" demos --task door-lock --num 1 --seed 0 --reset full --out "$out/demos"
+  [ -f "$out/bc/policy/config.json" ] || "$midas" bc --task door-lock --demos "$out/demos" --out "$out/bc"
+  "$midas" eval --policy "$out/bc" --task door-lock --episodes 50 --reset full --seed 1000 --json "$out/bc_eval.json"
+elif [ -f "$out/adapt/run.json" ]; then
+  "$midas" adapt --resume "$out/adapt"
+else
+  "$midas" adapt --task door-lock --demos 1 --seed 0 --reset full --out "$out/adapt" --set stage2.trust_region=0.2
+fi
