@@ -1,4 +1,4 @@
-"""The ``midas`` command line: ``midas envs``, ``midas demos``, ``midas inspect``.
+"""The ``midas`` command line: envs, demos, inspect, pretrain, bc, eval, rl, adapt, filtered-bc, bench.
 
 User mistakes raise :class:`midas.errors.MidasError`; ``main`` prints its one-sentence message and exits with status 2,
 without a traceback.
@@ -201,6 +201,12 @@ def _resume_args(args: argparse.Namespace, command: str) -> None:
         if not path.exists():
             raise MidasError(f"No run to resume in {args.resume!r} (no run.json): expected a folder of midas {command}.")
         saved = json.loads(path.read_text())
+        for key in ("task", "base", "set"):  # None unless given; the run's own values come from run.json
+            given = getattr(args, key, None)
+            if given is not None and given != saved.get(key):
+                raise MidasError(f"--{key} cannot change a resumed run ({args.resume!r} was started with"
+                                 f" {saved.get(key)!r}): expected --resume RUN_DIR alone"
+                                 f"{' or with --online-env-steps N' if command == 'rl' else ''}.")
         for key, value in saved.items():
             setattr(args, key, value)
         args.out = args.resume
@@ -493,7 +499,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--task", required=True, help="Meta-World task name")
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--reset", default="full", help="full, fixed[:V] or near:R[:V]")
-    p.add_argument("--seed", type=int, default=0, help="seed of the evaluation resets and flow noise")
+    p.add_argument("--seed", type=int, default=1000,
+                   help="seed of the evaluation resets and flow noise (the protocol's: run seed + 1000, so never the"
+                        " resets demonstrations are collected at)")
     p.add_argument("--instruction", default=None, help="override the task's instruction (language tests)")
     p.add_argument("--max-steps", type=int, default=500, help="primitive-step limit of an episode")
     p.add_argument("--num-envs", type=int, default=10, help="environment copies run in lockstep")

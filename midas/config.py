@@ -317,7 +317,8 @@ class FilteredBCConfig:
     batch_size: int = 16
     """(table: 16)"""
     peak_lr: float = 2.5e-5
-    """(table: 2.5e-5), cosine decay to ``min_lr`` over the whole run (rounds x steps)."""
+    """(table: 2.5e-5). Each round restarts the pi0.5 schedule (50 warmup steps, cosine toward ``min_lr`` over 100,000
+    steps; ``round_train_config``), so the rate stays near its peak within a round's 500 steps."""
     min_lr: float = 2.5e-6
     """(table: 2.5e-6)"""
     eval_every_rounds: int = 5

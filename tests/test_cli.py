@@ -128,11 +128,22 @@ def test_rl_online_env_steps_extends_a_finished_run(tmp_path, tiny_base, capsys)
     assert "expected --resume RUN_DIR" in capsys.readouterr().err
     assert main(["rl", "--resume", str(out), "--online-env-steps", "5", "--quiet"]) == 2
     assert "already has 5 online chunks" in capsys.readouterr().err
+    assert main(["rl", "--resume", str(out), "--set", "stage2.tau=0.01", "--quiet"]) == 2
+    assert "--set cannot change a resumed run" in capsys.readouterr().err
     assert main(["rl", "--resume", str(out), "--online-env-steps", "10", "--quiet"]) == 0
     state = json.loads((out / "state" / "state.json").read_text())
     assert state["counters"]["online_env_steps"] == 10 and state["counters"]["phase"] == "done"
     assert (out / "final_eval_5.json").exists() and (out / "final_eval.json").exists()
     assert "stage2.online_env_steps=10" in json.loads((out / "run.json").read_text())["set"]
+
+
+def test_eval_defaults_to_the_protocol_seed_not_the_demo_seed():
+    from midas.cli import build_parser
+    from midas.evaluation import EVAL_SEED_OFFSET
+
+    demo_seed = build_parser().parse_args(["demos", "--task", "door-lock", "--out", "x"]).seed
+    eval_seed = build_parser().parse_args(["eval", "--task", "door-lock"]).seed
+    assert eval_seed == demo_seed + EVAL_SEED_OFFSET
 
 
 def test_bad_override_is_one_sentence(tmp_path, capsys):

@@ -1,1 +1,1 @@
-"""Adaptation algorithms on top of a base policy: Stage I behaviour cloning now; Stage II and the baselines next."""
+"""Adaptation algorithms on top of a base policy: Stage I, Stage II (MiDAS) and the baselines, on one online loop."""
