@@ -4,7 +4,9 @@ From a ``midas rl`` run folder (its latest checkpoint, copied first so the run i
 replay (success-balanced, as the updates draw them), the gap, i.e. the mean |pi_RL chunk - base chunk|, for x, y, z
 and the gripper, and the share of arm values at the trust-region bound. With ``--episodes N``, also N evaluation
 episodes on the same initial states (the run's evaluation seed) of pi_RL^K (the actor's mean chunk, as evaluations
-act), of pi_RL^K sampling its chunks (as the online episodes act) and of pi_base^K alone.
+act), of pi_RL^K sampling its chunks (as the online episodes act) and of pi_base^K alone. With ``--online-episodes N``,
+N more episodes of the run's own training loop (``Stage2Run.run_episode``: its environment, the next training resets,
+sampled chunks) on the copy, with no updates: the final policy measured the way the online success rate is.
 
 Run:  python benchmarks/stage2_action_gap.py --run runs/bench/ml45/box-close/s1/midas-trust-region [--episodes 20]
 """
@@ -33,6 +35,8 @@ def main() -> None:
     parser.add_argument("--run", required=True, help="a midas rl run folder with a checkpoint (state/)")
     parser.add_argument("--batches", type=int, default=8, help="replay batches to average over")
     parser.add_argument("--episodes", type=int, default=0, help="evaluation episodes of pi_RL^K and pi_base^K (0: none)")
+    parser.add_argument("--online-episodes", type=int, default=0,
+                        help="training-loop episodes of the final policy, no updates (0: none)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     if not (Path(args.run) / "run.json").exists() or not (Path(args.run) / "state" / "state.json").exists():
@@ -76,6 +80,11 @@ def report(run: Stage2Run, args: argparse.Namespace) -> None:
             result = evaluate(policy, run.task, args.episodes, run.reset, seed=seed, env_config=run.config.env,
                               quiet=True)
             print(f"{name}: {100 * result.success_rate:.0f} % of {args.episodes} episodes (evaluation seed {seed})")
+    if args.online_episodes:
+        first = run.counters.episodes
+        wins = sum(run.run_episode(use_actor=True)["success"] for _ in range(args.online_episodes))
+        print(f"pi_RL^K in the training loop: {100 * wins / args.online_episodes:.0f} % of {args.online_episodes} episodes"
+              f" (training resets {first}-{first + args.online_episodes - 1}, no updates)")
 
 
 if __name__ == "__main__":
