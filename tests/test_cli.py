@@ -146,6 +146,14 @@ def test_eval_defaults_to_the_protocol_seed_not_the_demo_seed():
     assert eval_seed == demo_seed + EVAL_SEED_OFFSET
 
 
+@pytest.mark.parametrize("command", ["rl", "adapt", "filtered-bc"])
+def test_resume_of_a_missing_run_folder_is_one_sentence(tmp_path, capsys, command):
+    assert main([command, "--resume", str(tmp_path / "nothing"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "No run to resume" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "nothing").exists()
+
+
 def test_bad_override_is_one_sentence(tmp_path, capsys):
     assert main(["rl", "--task", "door-unlock", "--demos", str(tmp_path), "--out", str(tmp_path / "x"),
                  "--set", "stage2.no_such_field=1"]) == 2

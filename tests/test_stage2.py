@@ -89,6 +89,17 @@ def test_base_with_another_chunk_length_is_refused(tiny_base, door_unlock_demo, 
         make_run(tiny_base, door_unlock_demo, tmp_path / "run", config)
 
 
+def test_base_with_another_action_size_is_refused(tiny_base, door_unlock_demo, tmp_path):
+    from midas.policies import GeneralistConfig
+
+    base = GeneralistPolicy.load(tiny_base)
+    three_values = GeneralistPolicy(GeneralistConfig(**{**base.config.__dict__, "action_dim": 3}))
+    with pytest.raises(MidasError, match=r"chunks of shape \(10, 3\): expected \(10, 4\)"):
+        Stage2Run(three_values, "door-unlock", FixedReset(tuple(door_unlock_demo.config)), [door_unlock_demo],
+                  tiny_config(), tmp_path / "run", seed=0, quiet=True)
+    assert not (tmp_path / "run").exists()
+
+
 def test_fractional_updates_per_step_carry_over(tiny_base, door_unlock_demo, tmp_path):
     run = make_run(tiny_base, door_unlock_demo, tmp_path / "run")
     assert [run._owed("actor_updates_owed", 0.25) for _ in range(8)] == [0, 0, 0, 1, 0, 0, 0, 1]
