@@ -237,7 +237,10 @@ def _extend_run(args: argparse.Namespace) -> None:
         raise MidasError("--online-env-steps continues an existing run: expected --resume RUN_DIR (for a new run use"
                          " --set stage2.online_env_steps=N).")
     state = Path(args.resume) / "state" / "state.json"
-    done = json.loads(state.read_text())["counters"]["online_env_steps"] if state.exists() else 0
+    try:
+        done = json.loads(state.read_text())["counters"]["online_env_steps"] if state.exists() else 0
+    except (OSError, json.JSONDecodeError, KeyError, TypeError):
+        raise MidasError(f"The run state {str(state)!r} cannot be read: expected a checkpoint written by midas rl.") from None
     if args.online_env_steps <= done:
         raise MidasError(f"--online-env-steps {args.online_env_steps}: the run in {args.resume!r} already has {done}"
                          " online chunks; expected more.")
