@@ -59,10 +59,20 @@ class Method:
     overrides: tuple[str, ...] = field(default=())
 
 
+# The Stage II choices where the paper's text and the authors' release differ, set to the text's reading.
+PAPER_TEXT_READING = ("stage2.critic_layer_norm=false", "stage2.parl_base_candidate=false",
+                      "stage2.distillation_target=elites", "stage2.learn_std=false", "stage2.online_action=sample",
+                      "stage2.exploration_std=0")
+
 METHODS: dict[str, Method] = {
     "zero-shot": Method("the pretrained generalist, no demonstration", "eval", policy="generalist"),
     "bc": Method("Stage I alone (pi_base^K)", "eval"),
     "midas": Method("MiDAS: Stage I, then residual RL with warmup, success balancing and PA-RL", "rl"),
+    "midas-no-exploration": Method("option: MiDAS without exploration noise on the online chunks (the release's"
+                                   " acting: the actor's mean alone)", "rl", overrides=("stage2.exploration_std=0",)),
+    "midas-paper-text": Method("option: the paper's text read literally (no LayerNorm, no base candidate, all M"
+                               " elites distilled, the mean regressed, sampled online actions, no noise)", "rl",
+                               overrides=PAPER_TEXT_READING),
     "midas-no-stage1": Method("ablation: Stage II from the zero-shot generalist", "rl", policy="generalist"),
     "midas-no-success-buffer": Method("ablation: uniform replay batches (rho_succ = 0)", "rl",
                                       overrides=("replay.success_ratio=0",)),

@@ -135,8 +135,10 @@ class StageIIConfig:
     """VLM embedding bottleneck dim (PARL table: 200)."""
     hidden: tuple[int, ...] = (512, 512, 512)
     """Hidden dimensions of actor and critics (PARL table: (512, 512, 512))."""
-    critic_layer_norm: bool = False
-    """LayerNorm after each hidden layer of the critics. Not in the paper (False in the paper preset)."""
+    critic_layer_norm: bool = True
+    """LayerNorm after each hidden layer of the critics. The paper's text says "3-layer MLP ... ReLU" and is silent on
+    normalisation; the authors' release uses LayerNorm before each ReLU (``use_layer_norm=True``), so the paper preset
+    follows it. False is the plain MLP."""
     num_critics: int = 10
     """Number of Q-networks (PARL table: 10), reduced by their mean in targets."""
     target_reduction: str = "mean"
@@ -160,6 +162,28 @@ class StageIIConfig:
     """PA-RL gradient-ascent steps on Q (PARL table: 30)."""
     parl_step_size: float = 1e-3
     """PA-RL step size (PARL table: 1e-3)."""
+    parl_base_candidate: bool = True
+    """Add the clipped base chunk clip(a_base, -1, 1) to the N candidates (N + 1 ranked, refined if among the top M), so
+    that the target can always fall back to the data's chunk. Not in the text (Algorithm 1: N candidates from pi_res);
+    the authors' release does it (``b_o_n=1``), so the paper preset follows it. False: the N actor samples only."""
+    distillation_target: str = "best"
+    """What PA-RL distils: "best", the single refined elite with the highest mean Q after the ascent (eq. parl_refine
+    distils "the optimized chunk a*", and the authors' release takes the argmax), or "elites", all M refined elites
+    (the appendix: "regresses toward the refined elite actions")."""
+    learn_std: bool = True
+    """The actor's regressions (the warmup and the "mse" distillation) fit a reparameterised sample of the actor
+    instead of its mean chunk, so the log-std head is trained too (the appendix: "learned mean and log-standard-
+    deviation heads"; the release's sample MSE with ``learn_std=1``). False fits the mean and leaves the std at
+    ``actor_init_std``."""
+    online_action: str = "mean"
+    """How the online episodes act: "mean", the actor's deterministic chunk tanh(mu) (the authors' release: exploration
+    comes from the stochastic base policy, re-sampled every chunk), or "sample", a draw of the actor. The text is
+    silent."""
+    exploration_std: float = 0.0
+    """Std of Gaussian noise added to each value of the executed chunk in online episodes, clipped to [-1, 1] (not in
+    the paper or the release: 0). The release explores through pi0.5's stochastic chunks; the generalist here was
+    pretrained on deterministic scripted experts, so pi_base^K's chunks hardly vary (results/stage2/
+    noise_sensitivity.md) and without noise the online data holds one action per state."""
     critic_updates_per_step: float = 30
     """Critic updates per chunked env step (PARL table: 30); a fraction spreads them (0.25: one per 4 chunks)."""
     actor_updates_per_step: float = 10
@@ -189,8 +213,8 @@ class StageIIConfig:
     toward the refined elite actions"); "nll" maximises their likelihood, which diverged here (hand-insert, cpu preset:
     actor loss 26 at the first online update, 0 of 9 online episodes successful from a 36 % BC policy)."""
     actor_init_std: float = 0.1
-    """Initial pre-tanh std of the actor (not in the paper: warmup trains only the mean, so this is the starting
-    exploration noise)."""
+    """Initial pre-tanh std of the actor (not in the paper). With ``learn_std`` the warmup's sample MSE trains it from
+    here; without, it stays this value throughout."""
     fresh_base_samples: bool = True
     """Draw a new base chunk from pi_base^K at every update (Algorithm 1, lines 6 and 19); False reuses the chunk drawn
     when the transition was collected (one draw per state, cheaper on a CPU)."""
@@ -425,9 +449,10 @@ CPU_STAGE1_TRAIN = FlowTrainConfig(steps=2_000, batch_size=32, peak_lr=1e-4, min
 # rest.
 CPU_STAGE2_OVERRIDES: dict[str, Any] = dict(
     # paper 10,000 chunks of pi_base^K rollouts: cheap here (120 s), but on bin-picking seed 1 (pi_base^1 16 %) the
-    # paper's 10,000 with the trust region ended at 0 % (1,000: 10 %; results/trust-region-seeds/README.md); 1,000
-    # keeps the runs so far comparable
-    warmup_env_steps=1_000,
+    # paper's 10,000 with the trust region ended at 0 % (1,000: 10 %; results/trust-region-seeds/README.md); 500, the
+    # RL baselines' collection (their tables' "online update start 500"), so every RL method of a table spends the
+    # same 500 + 3,000 chunked env steps
+    warmup_env_steps=500,
     warmup_steps=1_000,  # paper 10,000
     warmup_updates=2,  # paper 8 critic and 8 actor updates per warmup step
     online_env_steps=3_000,  # about 60-100 episodes
@@ -437,6 +462,9 @@ CPU_STAGE2_OVERRIDES: dict[str, Any] = dict(
     eval_every=500,
     curve_eval_episodes=20,  # the final evaluation keeps 50 episodes
     fresh_base_samples=False,  # reuse the base chunk drawn at collection (saves two base samples per update)
+    # not in the paper: pi_base^K here is nearly deterministic (pretrained on scripted experts), so the release's
+    # exploration through the base policy's samples does not happen; see exploration_std
+    exploration_std=0.1,
     checkpoint_every=500,
 )
 

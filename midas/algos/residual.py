@@ -16,6 +16,7 @@ from midas.errors import MidasError
 from midas.rl.losses import (
     DISTILLATION_LOSSES,
     TARGET_REDUCTIONS,
+    best_refined,
     critic_loss,
     distillation_loss,
     refine_elites,
@@ -23,6 +24,10 @@ from midas.rl.losses import (
     warmup_actor_loss,
 )
 from midas.rl.networks import CriticEnsemble, ResidualActor, polyak_update
+
+
+DISTILLATION_TARGETS = ("best", "elites")
+ONLINE_ACTIONS = ("mean", "sample")
 
 
 class ResidualAgent(ResidualActorCritic):
@@ -39,6 +44,13 @@ class ResidualAgent(ResidualActorCritic):
             raise MidasError("stage2.distillation=nll needs the executed-chunk actor: expected stage2.residual_scale=0.")
         if config.collect_noise_std < 0:
             raise MidasError(f"stage2.collect_noise_std is {config.collect_noise_std}: expected a std >= 0.")
+        if config.distillation_target not in DISTILLATION_TARGETS:
+            raise MidasError(f"stage2.distillation_target is {config.distillation_target!r}: expected one of"
+                             f" {DISTILLATION_TARGETS}.")
+        if config.online_action not in ONLINE_ACTIONS:
+            raise MidasError(f"stage2.online_action is {config.online_action!r}: expected one of {ONLINE_ACTIONS}.")
+        if config.exploration_std < 0:
+            raise MidasError(f"stage2.exploration_std is {config.exploration_std}: expected a std >= 0.")
         if config.trust_region < 0:
             raise MidasError(f"stage2.trust_region is {config.trust_region}: expected 0 (off) or a radius > 0.")
         self.config, self.chunk_shape, self.gamma = config, tuple(chunk_shape), gamma
@@ -72,6 +84,17 @@ class ResidualAgent(ResidualActorCritic):
             return chunks
         return chunks.clamp(*self.trust_box(base_chunk))
 
+    @torch.no_grad()
+    def act(self, embedding: torch.Tensor, base_chunk: torch.Tensor, base_noise: torch.Tensor | None = None,
+            decode=None, deterministic: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """Evaluation: the mean chunk. Online: the mean or a sample (``online_action``), plus exploration noise."""
+        if deterministic:
+            return super().act(embedding, base_chunk, base_noise, decode, deterministic=True)
+        chunk, _ = super().act(embedding, base_chunk, base_noise, decode, deterministic=self.config.online_action == "mean")
+        if self.config.exploration_std:
+            chunk = (chunk + self.config.exploration_std * torch.randn_like(chunk)).clamp(-1.0, 1.0)
+        return chunk, base_noise
+
     # -- updates -------------------------------------------------------------------------------------------------------
     def critic_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         """TD on the chunked MDP with a' ~ pi_res(. | s', a'_base), then Polyak on the targets."""
@@ -91,23 +114,33 @@ class ResidualAgent(ResidualActorCritic):
 
     def warmup_actor_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         """Offline warmup: regress tanh(mu(s, a_base)) onto a_base (eq. warmup)."""
-        loss = warmup_actor_loss(self.actor, batch["embedding"], batch["base_chunk"])
+        loss = warmup_actor_loss(self.actor, batch["embedding"], batch["base_chunk"], self.config.learn_std)
         self._step(self.actor_optimizer, self.actor.parameters(), loss)
         return {"warmup_actor_loss": loss.item()}
 
     def actor_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
-        """PA-RL: N candidates from pi_res per state, top-M by mean Q, gradient ascent on Q, distil the refined elites."""
+        """PA-RL: N candidates from pi_res per state (and the clipped base chunk), top-M by mean Q, gradient ascent on Q,
+        distil the best refined elite (or all M)."""
         c = self.config
+        base = batch["base_chunk"].flatten(1).clamp(-1.0, 1.0)[:, None]  # [B, 1, A']
         with torch.no_grad():
             candidates = self.project(self.actor.sample(batch["embedding"], batch["base_chunk"], c.candidates),
                                       batch["base_chunk"])
+            if c.parl_base_candidate:
+                candidates = torch.cat([candidates, base], dim=1)
         box = self.trust_box(batch["base_chunk"]) if self.trust_radius is not None else (None, None)
         # The distillation regresses the actor's unprojected mean onto the in-box elites, so it is pulled inside.
         refined, q_before, q_after = refine_elites(self.critics, batch["embedding"], candidates, c.elites,
                                                    c.parl_steps, c.parl_step_size, *box)
-        loss = distillation_loss(self.actor, batch["embedding"], batch["base_chunk"], refined, c.distillation)
+        target = best_refined(refined, q_after) if c.distillation_target == "best" else refined
+        loss = distillation_loss(self.actor, batch["embedding"], batch["base_chunk"], target, c.distillation,
+                                 c.learn_std)
+        # target_base_gap: how far PA-RL's target lies from the base chunk per action value (the drift the critics
+        # ask for); actor_std: the pre-tanh spread, which the sample MSE shrinks
         metrics = {"actor_loss": loss.item(), "elite_q_before": q_before.mean().item(),
-                   "elite_q_after": q_after.mean().item()}
+                   "elite_q_after": q_after.mean().item(), "target_base_gap": (target - base).abs().mean().item()}
+        with torch.no_grad():
+            metrics["actor_std"] = self.actor.distribution(batch["embedding"], batch["base_chunk"])[1].mean().item()
         if c.success_bc_weight:
             bc = success_bc_loss(self.actor, batch)
             loss = loss + c.success_bc_weight * bc

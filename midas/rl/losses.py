@@ -36,10 +36,29 @@ def critic_loss(critics: CriticEnsemble, embedding: torch.Tensor, chunk: torch.T
     return F.mse_loss(q, target.detach()[None].expand_as(q), reduction="none").mean(dim=1).sum()
 
 
-def warmup_actor_loss(actor: ResidualActor, embedding: torch.Tensor, base_chunk: torch.Tensor) -> torch.Tensor:
-    """Eq. (warmup): || tanh(mu(s, a_base)) - clip(a_base, -1, 1) ||^2: the actor learns to reproduce the base chunk."""
+def warmup_actor_loss(actor: ResidualActor, embedding: torch.Tensor, base_chunk: torch.Tensor,
+                      learn_std: bool = False) -> torch.Tensor:
+    """Eq. (warmup): || a - clip(a_base, -1, 1) ||^2: the actor learns to reproduce the base chunk.
+
+    ``a`` is the mean chunk tanh(mu(s, a_base)), or with ``learn_std`` a reparameterised sample of the actor, so that
+    the log-std head is trained too (and the spread shrinks toward the base chunk's).
+    """
     target = base_chunk.flatten(1).clamp(-1.0, 1.0)
-    return F.mse_loss(actor.mean_action(embedding, base_chunk), target)
+    return F.mse_loss(actor_chunk(actor, embedding, base_chunk, learn_std), target)
+
+
+def actor_chunk(actor: ResidualActor, embedding: torch.Tensor, base_chunk: torch.Tensor,
+                sample: bool) -> torch.Tensor:
+    """The chunk [B, A'] that the actor's regressions fit: its mean, or one reparameterised sample."""
+    if sample:
+        return actor.sample(embedding, base_chunk, 1)[:, 0]
+    return actor.mean_action(embedding, base_chunk)
+
+
+def best_refined(refined: torch.Tensor, q_after: torch.Tensor) -> torch.Tensor:
+    """The single refined elite with the highest mean Q per state, [B, 1, A'] (the release's distillation target)."""
+    best = q_after.argmax(dim=1)
+    return refined[torch.arange(refined.shape[0]), best][:, None]
 
 
 def refine_elites(critics: CriticEnsemble, embedding: torch.Tensor, candidates: torch.Tensor, elites: int,
@@ -78,16 +97,17 @@ DISTILLATION_LOSSES = ("mse", "nll")
 
 
 def distillation_loss(actor: ResidualActor, embedding: torch.Tensor, base_chunk: torch.Tensor,
-                      refined: torch.Tensor, kind: str = "mse") -> torch.Tensor:
-    """PA-RL distillation toward the refined elites [B, M, A'].
+                      refined: torch.Tensor, kind: str = "mse", learn_std: bool = False) -> torch.Tensor:
+    """PA-RL distillation toward the refined elites [B, M, A'] (M may be 1: the best elite alone).
 
-    ``mse``: regress the actor's mean chunk tanh(mu) onto every elite (the appendix: "a distillation loss that regresses
-    toward the refined elite actions"). ``nll``: maximise the tanh-Gaussian likelihood of the elites; elites that the
-    ascent pushed onto the box edge have atanh near infinity there, which makes this loss and its gradients explode.
+    ``mse``: regress the actor's mean chunk tanh(mu), or with ``learn_std`` one reparameterised sample (which trains the
+    log-std head too), onto every elite (the appendix: "a distillation loss that regresses toward the refined elite
+    actions"). ``nll``: maximise the tanh-Gaussian likelihood of the elites; elites that the ascent pushed onto the box
+    edge have atanh near infinity there, which makes this loss and its gradients explode.
     """
     if kind == "mse":
-        mean = actor.mean_action(embedding, base_chunk)[:, None].expand_as(refined)
-        return F.mse_loss(mean, refined.detach())
+        chunk = actor_chunk(actor, embedding, base_chunk, learn_std)[:, None].expand_as(refined)
+        return F.mse_loss(chunk, refined.detach())
     if kind == "nll":
         return -actor.log_prob(embedding, base_chunk, refined.detach()).mean() / refined.shape[-1]
     raise ValueError(f"Unknown distillation loss {kind!r}: expected one of {DISTILLATION_LOSSES}.")
