@@ -1,0 +1,136 @@
+"""The Stage II choices of the authors' release, each an option of StageIIConfig (issue: MiDAS that works)."""
+
+import dataclasses
+
+import pytest
+import torch
+from torch import nn
+
+from midas.algos.residual import ResidualAgent
+from midas.config import StageIIConfig, get_preset
+from midas.errors import MidasError
+from midas.rl.losses import best_refined, distillation_loss, warmup_actor_loss
+from midas.rl.networks import ResidualActor
+
+CHUNK = (2, 3)  # C = 2 steps of 3 action values: 6 values a chunk
+EMBED = 5
+
+
+def tiny_agent(**overrides) -> ResidualAgent:
+    config = dataclasses.replace(StageIIConfig(), bottleneck_dim=4, hidden=(16, 16), num_critics=3, candidates=6,
+                                 elites=3, **overrides)
+    return ResidualAgent(EMBED, CHUNK, config)
+
+
+class PeakedCritic(nn.Module):
+    """J identical Q functions -||a - peak||^2, peaked at a given chunk per state: [B, A'] -> Q [J, B, K]."""
+
+    def __init__(self, peak: torch.Tensor, num_critics: int = 3):
+        super().__init__()
+        self.peak, self.num_critics = peak, num_critics
+
+    def forward(self, embedding, chunk, context=None):
+        q = -(chunk - self.peak[:, None]).pow(2).sum(-1)
+        return q[None].expand(self.num_critics, -1, -1)
+
+
+def batch_with_base(base_chunk: torch.Tensor) -> dict[str, torch.Tensor]:
+    b = base_chunk.shape[0]
+    return {"embedding": torch.randn(b, EMBED), "base_chunk": base_chunk, "from_success": torch.zeros(b)}
+
+
+def test_paper_preset_follows_the_release_where_the_text_is_silent():
+    stage2 = get_preset("paper").stage2
+    assert stage2.critic_layer_norm and stage2.parl_base_candidate and stage2.learn_std
+    assert stage2.distillation_target == "best" and stage2.online_action == "mean" and stage2.exploration_std == 0
+
+
+@pytest.mark.parametrize("base_candidate", [True, False])
+def test_base_candidate_wins_when_the_critic_prefers_the_data_and_then_is_the_target(base_candidate):
+    torch.manual_seed(0)
+    agent = tiny_agent(parl_base_candidate=base_candidate, parl_steps=0, actor_init_std=0.05)
+    base = torch.rand(4, *CHUNK) * 2 - 1
+    base[:, 0, 0] = 1.7  # out of the box: the candidate is the *clipped* base chunk
+    clipped = base.flatten(1).clamp(-1, 1)
+    agent.critics = PeakedCritic(clipped)
+    metrics = agent.actor_update(batch_with_base(base))
+    if base_candidate:  # the best candidate is the clipped base chunk itself, so the target equals it exactly
+        assert metrics["target_base_gap"] == 0.0
+    else:  # only the actor's samples compete: none of them is the base chunk
+        assert metrics["target_base_gap"] > 0.05
+
+
+def test_best_refined_picks_the_highest_q_elite_per_state():
+    refined = torch.arange(2 * 3 * 4, dtype=torch.float32).view(2, 3, 4)
+    q_after = torch.tensor([[0.1, 0.9, 0.5], [2.0, -1.0, 1.0]])
+    best = best_refined(refined, q_after)
+    assert best.shape == (2, 1, 4)
+    torch.testing.assert_close(best[0, 0], refined[0, 1])
+    torch.testing.assert_close(best[1, 0], refined[1, 0])
+
+
+@pytest.mark.parametrize("target_kind", ["best", "elites"])
+def test_distillation_target_is_the_best_refined_elite_or_all_of_them(target_kind, monkeypatch):
+    torch.manual_seed(0)
+    agent = tiny_agent(distillation_target=target_kind, parl_base_candidate=False)
+    seen = {}
+
+    def spy(actor, embedding, base_chunk, refined, kind="mse", learn_std=False):
+        seen["target"] = refined
+        return distillation_loss(actor, embedding, base_chunk, refined, kind, learn_std)
+
+    monkeypatch.setattr("midas.algos.residual.distillation_loss", spy)
+    agent.actor_update(batch_with_base(torch.rand(4, *CHUNK) * 2 - 1))
+    assert seen["target"].shape == ((4, 1, 6) if target_kind == "best" else (4, 3, 6))
+
+
+@pytest.mark.parametrize("learn_std", [True, False])
+def test_sample_mse_trains_the_log_std_and_the_mean_mse_does_not(learn_std):
+    torch.manual_seed(0)
+    actor = ResidualActor(EMBED, 6, bottleneck_dim=8, hidden=(32, 32, 32), init_std=0.3)
+    embedding = torch.randn(32, EMBED)
+    base = torch.tanh(torch.randn(32, 6)) * 0.8
+    start = actor.distribution(embedding, base)[1].mean().item()
+    optimizer = torch.optim.Adam(actor.parameters(), lr=3e-3)
+    for _ in range(100):
+        loss = warmup_actor_loss(actor, embedding, base, learn_std=learn_std)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    end = actor.distribution(embedding, base)[1].mean().item()
+    if learn_std:  # the sample's error includes its spread: the std shrinks toward the deterministic target
+        assert end < 0.5 * start
+    else:
+        assert end == pytest.approx(start)
+        assert all(p.grad is None or not p.grad.any() for p in actor.log_std.parameters())
+
+
+@pytest.mark.parametrize("layer_norm", [True, False])
+def test_critics_have_layer_norm_when_on(layer_norm):
+    agent = tiny_agent(critic_layer_norm=layer_norm)
+    assert agent.critics.layer_norm is layer_norm
+    assert len(agent.critics.norm_scales) == (2 if layer_norm else 0)
+    assert agent.target_critics.layer_norm is layer_norm
+
+
+def test_online_acting_is_the_mean_plus_exploration_noise_and_evaluation_has_none():
+    torch.manual_seed(0)
+    embedding, base = torch.randn(2000, EMBED), (torch.rand(2000, *CHUNK) - 0.5)  # well inside the box
+    quiet = tiny_agent(online_action="mean", exploration_std=0.0)
+    mean = quiet.actor.mean_action(embedding, base).view(-1, *CHUNK)
+    torch.testing.assert_close(quiet.act(embedding, base)[0], mean)
+    noisy = tiny_agent(online_action="mean", exploration_std=0.2)
+    noisy.actor.load_state_dict(quiet.actor.state_dict())
+    spread = (noisy.act(embedding, base)[0] - mean).std().item()
+    assert 0.18 < spread < 0.22
+    torch.testing.assert_close(noisy.act(embedding, base, deterministic=True)[0], mean)
+    sampled = tiny_agent(online_action="sample", exploration_std=0.0)
+    sampled.actor.load_state_dict(quiet.actor.state_dict())
+    assert not torch.allclose(sampled.act(embedding, base)[0], mean)
+
+
+@pytest.mark.parametrize("field,value", [("distillation_target", "worst"), ("online_action", "greedy"),
+                                         ("exploration_std", -0.1)])
+def test_bad_release_option_values_are_refused(field, value):
+    with pytest.raises(MidasError, match=f"stage2.{field}"):
+        tiny_agent(**{field: value})
