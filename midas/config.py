@@ -193,6 +193,11 @@ class StageIIConfig:
     residual actor's exploration around the base chunks while the actor stays as the warmup left it."""
     collect_noise_std: float = 0.0
     """Gaussian noise added to pi_base^K's chunks while collecting B_warm, clipped to the box (not in the paper: 0)."""
+    demo_chunk_stride: int = 1
+    """Primitive steps between the starts of the K demonstrations' chunk transitions in B and B_succ. 1: a chunk
+    starting at every step, as the authors' release loads demonstrations (T - C windows of stride 1); with K = 1 this
+    puts ~100 transitions in B_succ instead of ~10, above ``replay.success_min_size`` (20), so success balancing is on
+    from the first warmup step. 0: consecutive chunks, as executed. The text is silent."""
     warmup_env_steps: int = 10_000
     """Chunked env steps of pi_base^K rollouts that fill B_warm (appendix: 10,000)."""
     warmup_steps: int = 10_000

@@ -33,6 +33,21 @@ def test_demo_becomes_chunks_of_c_consecutive_actions():
     np.testing.assert_array_equal(chunks["next_state"], episode.states[[10, 20, 25]])
 
 
+def test_stride_one_takes_a_chunk_window_at_every_step():
+    episode = make_episode(length=25)
+    windows = episode_to_chunks(episode, EnvConfig(), stride=1)
+    assert windows["chunk"].shape == (25, 10, 4)
+    np.testing.assert_array_equal(windows["chunk"][3], episode.actions[3:13])
+    np.testing.assert_array_equal(windows["state"], episode.states[:25])
+    np.testing.assert_array_equal(windows["next_state"][3], episode.states[13])
+    # the windows whose steps reach the success (the last step, 24) end the episode there, cut short
+    np.testing.assert_array_equal(windows["terminal"], [0] * 15 + [1] * 10)
+    np.testing.assert_array_equal(windows["steps"][13:], [10, 10, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1])
+    np.testing.assert_array_equal(windows["next_state"][15:], np.repeat(episode.states[25:26], 10, axis=0))
+    with pytest.raises(ValueError, match="stride"):
+        episode_to_chunks(episode, EnvConfig(), stride=0)
+
+
 def test_failed_episode_has_no_terminal():
     chunks = episode_to_chunks(make_episode(length=20, success=False), EnvConfig())
     np.testing.assert_array_equal(chunks["terminal"], [0, 0])

@@ -7,6 +7,7 @@ import torch
 
 from midas.algos.online import Stage2Run
 from midas.config import EnvConfig, ReplayConfig, StageIIConfig, get_preset
+from midas.data.replay import episode_to_chunks
 from midas.envs.resets import FixedReset
 from midas.errors import MidasError
 from midas.policies import GeneralistPolicy
@@ -36,9 +37,10 @@ def test_tiny_stage2_run_end_to_end(tiny_base, door_unlock_demo, tmp_path):
     phases = [r["phase"] for r in rows]
     assert phases[0] == "collect" and "warmup" in phases and "online" in phases and phases[-1] == "eval"
     assert run.counters.online_env_steps >= 15 and run.counters.warmup_step == 4
-    # B holds the demo's chunks, the collected and the online episodes (5 chunks each at a 50-step limit)
-    demo_chunks = -(-door_unlock_demo.length // 10)
-    assert len(run.replay.main) == demo_chunks + 5 * (run.counters.episodes)
+    # B holds the demo's chunk windows (one per step), the collected and the online episodes (5 chunks each at a
+    # 50-step limit)
+    demo_windows = len(episode_to_chunks(door_unlock_demo, EnvConfig(), stride=1)["state"])
+    assert len(run.replay.main) == demo_windows + 5 * (run.counters.episodes)
     assert (tmp_path / "run/learning_curve.png").exists() and (tmp_path / "run/final_eval.json").exists()
     walls = [r["wall_s"] for r in rows]
     assert walls == sorted(walls) and walls[-1] > 0
@@ -126,3 +128,15 @@ def test_collection_noise_perturbs_the_executed_chunks_of_b_warm(tiny_base, door
     new = slice(len(rows["chunk"]) - 5, None)  # the collected episode's 5 chunks, after the demo's
     gap = np.abs(rows["chunk"][new] - np.clip(rows["base_chunk"][new], -1, 1))
     assert (gap.max() > 0.05) == (noise > 0)
+
+
+@pytest.mark.parametrize("stride", [0, 1])
+def test_demo_windows_switch_success_balancing_on_from_the_start(tiny_base, door_unlock_demo, tmp_path, stride):
+    run = make_run(tiny_base, door_unlock_demo, tmp_path / "run",
+                   dataclasses.replace(tiny_config(demo_chunk_stride=stride), replay=ReplayConfig(batch_size=64)))
+    steps = int(np.argmax(door_unlock_demo.successes)) + 1
+    assert len(run.replay.success) == (steps if stride == 1 else -(-steps // 10))
+    n_main, n_success = run.replay.split(64)
+    # B_succ joins every batch once it holds replay.success_min_size (20) transitions: one demo's windows do
+    assert (n_success == 13) == (len(run.replay.success) >= 20)
+    assert n_success == (13 if stride == 1 else 0)

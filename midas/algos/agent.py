@@ -39,6 +39,9 @@ class Agent:
     """Demonstrations go to B as well as to B_succ (DICE-RL keeps them only in its offline buffer)."""
     grow_success_buffer = True
     """Successful online episodes join B_succ (DICE-RL's offline buffer stays the demonstrations)."""
+    demo_chunk_stride: int | None = None
+    """Primitive steps between the starts of the demonstrations' chunk transitions: None cuts them into consecutive
+    chunks (C), 1 takes a window at every step (C times as many transitions of the same demonstration)."""
     warmup_actor_source = "mixed"
     """Where warmup actor batches come from: "mixed" (the success-balanced batch) or "success" (B_succ alone)."""
     grad_clip = 1.0

@@ -150,7 +150,8 @@ class Stage2Run:
                                      f" {self.task}: expected successful demos of the task.")
                 if not self.agent.uses_demos:
                     continue
-                transitions = with_features(episode_to_chunks(episode, config.env), self.base, self.env.instruction)
+                transitions = with_features(episode_to_chunks(episode, config.env, self.agent.demo_chunk_stride),
+                                            self.base, self.env.instruction)
                 if self.agent.demos_in_main:
                     self.replay.main.add(transitions)
                 self.replay.success.add(transitions)

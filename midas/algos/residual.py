@@ -53,7 +53,11 @@ class ResidualAgent(ResidualActorCritic):
             raise MidasError(f"stage2.exploration_std is {config.exploration_std}: expected a std >= 0.")
         if config.trust_region < 0:
             raise MidasError(f"stage2.trust_region is {config.trust_region}: expected 0 (off) or a radius > 0.")
+        if config.demo_chunk_stride < 0:
+            raise MidasError(f"stage2.demo_chunk_stride is {config.demo_chunk_stride}: expected 0 (consecutive chunks)"
+                             " or a stride >= 1 in primitive steps.")
         self.config, self.chunk_shape, self.gamma = config, tuple(chunk_shape), gamma
+        self.demo_chunk_stride = config.demo_chunk_stride or None
         self.grad_clip = config.grad_clip
         self.schedule = Schedule(config.warmup_env_steps, config.warmup_steps, config.warmup_updates,
                                  config.critic_updates_per_step, config.actor_updates_per_step,

@@ -35,16 +35,21 @@ def chunk_transition_spec(state_dim: int, chunk_size: int, action_dim: int) -> F
     }
 
 
-def episode_to_chunks(episode: Episode, env_config: EnvConfig) -> dict[str, np.ndarray]:
+def episode_to_chunks(episode: Episode, env_config: EnvConfig, stride: int | None = None) -> dict[str, np.ndarray]:
     """Cut an episode of primitive steps into chunk transitions of C consecutive actions.
 
-    Chunk k covers steps [kC, min((k+1)C, T)); a short last chunk is padded by repeating its last action (never executed:
-    ``steps`` says how many were). Rewards follow the chunked MDP: -1 per chunk, 0 for the chunk whose steps reach success.
+    Chunk k covers steps [k s, min(k s + C, T)) for the stride s (default C: consecutive, non-overlapping chunks, as the
+    episode was executed; 1: a window at every step, each a valid transition of the chunked MDP since the chunk is run
+    open-loop); a short chunk at the end is padded by repeating its last action (never executed: ``steps`` says how many
+    were). Rewards follow the chunked MDP: -1 per chunk, 0 for a chunk whose steps reach success.
     """
     c, gamma = env_config.chunk_size, env_config.gamma
+    stride = c if stride is None else stride
+    if stride < 1:
+        raise ValueError(f"Chunk stride {stride}: expected a positive number of steps.")
     # The chunked MDP ends at the first success; anything recorded after it is not part of the episode.
     length = int(np.argmax(episode.successes)) + 1 if episode.success else episode.length
-    starts = np.arange(0, length, c)
+    starts = np.arange(0, length, stride)
     ends = np.minimum(starts + c, length)
     chunks = np.empty((len(starts), c, episode.actions.shape[1]), dtype=np.float32)
     for i, (lo, hi) in enumerate(zip(starts, ends)):
