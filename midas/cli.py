@@ -164,10 +164,11 @@ def cmd_bc(args: argparse.Namespace) -> int:
     out = Path(args.out)
     ensure_writable_dir(out)
     if args.from_scratch:
-        train_from_scratch(episodes, stage1, out, args.seed, quiet=args.quiet)
+        train_from_scratch(episodes, stage1, out, args.seed, quiet=args.quiet)  # a generalist folder: no provenance
         print(f"From-scratch policy (K = {len(episodes)}) written to {out / 'policy'}")
     else:
-        train_stage1(Path(args.base) if args.base else None, episodes, stage1, out, args.seed, quiet=args.quiet)
+        train_stage1(Path(args.base) if args.base else None, episodes, stage1, out, args.seed, quiet=args.quiet,
+                     provenance=args.provenance)
         print(f"Stage I policy (pi_base^K, K = {len(episodes)}) written to {out / 'policy'}")
     return 0
 
@@ -180,7 +181,7 @@ def _config(preset: str, overrides: list[str] | None):
 
 
 def _stage2(run_dir: Path, base: str | None, task: str, demos_path: str, reset_spec: str, config, seed: int,
-            quiet: bool) -> dict:
+            quiet: bool, provenance: dict) -> dict:
     from midas.algos.online import Stage2Run
     from midas.data.episodes import read_episodes
     from midas.envs.resets import parse_reset
@@ -188,7 +189,7 @@ def _stage2(run_dir: Path, base: str | None, task: str, demos_path: str, reset_s
 
     policy = load_policy(base)
     run = Stage2Run(policy, task, parse_reset(reset_spec, task), read_episodes(demos_path), config, run_dir, seed,
-                    quiet=quiet)
+                    quiet=quiet, provenance=provenance)
     return run.train()
 
 
@@ -257,7 +258,7 @@ def cmd_rl(args: argparse.Namespace) -> int:
     if args.online_env_steps is not None:
         _extend_run(args)
     result = _stage2(Path(args.out), args.base, args.task, args.demos, args.reset, _config(args.preset, args.set),
-                     args.seed, args.quiet)
+                     args.seed, args.quiet, args.provenance)
     print(f"{args.task}: Stage II success {100 * result['success_rate']:.1f} % over {result['episodes']} episodes"
           f" (95 % CI {100 * result['ci95'][0]:.1f}-{100 * result['ci95'][1]:.1f}); run folder {args.out}")
     return 0
@@ -273,6 +274,7 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     from midas.evaluation import EVAL_SEED_OFFSET, evaluate
     from midas.io import atomic_write_json
     from midas.policies.loading import load_policy
+    from midas.provenance import finish
 
     _resume_args(args, "adapt")
     out = Path(args.out)
@@ -292,17 +294,18 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     episodes = read_episodes(demos)
     if not (out / "stage1" / "policy" / "config.json").exists():
         train_stage1(Path(args.base) if args.base else None, episodes, config.stage1, out / "stage1", args.seed,
-                     quiet=args.quiet)
+                     quiet=args.quiet, provenance=args.provenance)
     bc_eval = out / "stage1" / "eval.json"
     if not bc_eval.exists():
         result = evaluate(load_policy(out / "stage1"), args.task, config.stage2.eval_episodes, reset,
                           seed=EVAL_SEED_OFFSET + args.seed, env_config=config.env, quiet=args.quiet)
-        atomic_write_json(bc_eval, result.to_dict())
+        atomic_write_json(bc_eval, result.to_dict() | {"provenance": finish(args.provenance)})
     bc = json.loads(bc_eval.read_text())
-    rl = _stage2(out / "stage2", str(out / "stage1"), args.task, str(demos), args.reset, config, args.seed, args.quiet)
+    rl = _stage2(out / "stage2", str(out / "stage1"), args.task, str(demos), args.reset, config, args.seed, args.quiet,
+                 args.provenance)
     summary = {"task": args.task, "demos": len(episodes), "reset": args.reset, "preset": args.preset, "seed": args.seed,
                "bc_success_rate": bc["success_rate"], "midas_success_rate": rl["success_rate"],
-               "episodes": rl["episodes"]}
+               "episodes": rl["episodes"]}  # no provenance: a resume rewrites this; stage1/ and stage2/ keep theirs
     atomic_write_json(out / "summary.json", summary)
     print(f"{args.task}, K = {len(episodes)}: BC (Stage I) {100 * bc['success_rate']:.1f} % ->"
           f" MiDAS (Stage II) {100 * rl['success_rate']:.1f} % over {rl['episodes']} episodes; run folder {out}")
@@ -318,7 +321,8 @@ def cmd_filtered_bc(args: argparse.Namespace) -> int:
         raise MidasError("--base and --demos are required: expected pi_base^K (a midas bc folder) and its demos.")
     _resume_args(args, "filtered-bc")
     run = FilteredBCRun(args.base, args.task, parse_reset(args.reset, args.task), read_episodes(args.demos),
-                        _config(args.preset, args.set), Path(args.out), args.seed, quiet=args.quiet)
+                        _config(args.preset, args.set), Path(args.out), args.seed, quiet=args.quiet,
+                        provenance=args.provenance)
     result = run.train()
     print(f"{args.task}: Filtered BC success {100 * result['success_rate']:.1f} % over {result['episodes']} episodes"
           f" (95 % CI {100 * result['ci95'][0]:.1f}-{100 * result['ci95'][1]:.1f}); run folder {args.out}")
@@ -364,12 +368,14 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from midas.evaluation import evaluate
     from midas.io import atomic_write_json
     from midas.policies.loading import load_policy
+    from midas.provenance import finish
 
     policy = load_policy(args.policy)
     env_config = EnvConfig(chunk_size=policy.chunk_size, max_episode_steps=args.max_steps)
     result = evaluate(policy, args.task, args.episodes, args.reset, args.seed, env_config,
                       instruction=args.instruction, num_envs=args.num_envs, quiet=args.quiet)
-    data = result.to_dict() | {"policy": args.policy or "default"}
+    data = result.to_dict() | {"policy": args.policy or "default", "max_steps": args.max_steps,
+                               "num_envs": args.num_envs, "provenance": finish(args.provenance)}
     if args.json:
         atomic_write_json(Path(args.json), data)
     lo, hi = result.ci95
@@ -519,9 +525,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# the commands that write results: they record the commit, command, times and load they ran with (midas.provenance)
+RECORDS_PROVENANCE = ("bc", "eval", "rl", "adapt", "filtered-bc")
+
+
 def main(argv: list[str] | None = None) -> int:
+    from midas.provenance import capture
+
     _quiet_third_party()
+    argv = sys.argv[1:] if argv is None else argv
     args = build_parser().parse_args(argv)
+    args.provenance = capture(argv) if args.command in RECORDS_PROVENANCE else None  # at the start: its load is true
     try:
         return args.func(args)
     except MidasError as error:

@@ -72,6 +72,11 @@ def test_bc_and_eval_end_to_end(tmp_path, tiny_base, capsys):
     data = json.loads(result.read_text())
     assert data["episodes"] == 2 and len(data["successes"]) == 2 and data["lengths"] == [20, 20]
     assert "door-unlock: success" in capsys.readouterr().out
+    # each writes the provenance of the command that made it: its exact command line, start and end
+    assert data["provenance"]["command"].startswith("midas eval --policy ") and data["provenance"]["finished"]
+    assert data["max_steps"] == 20 and data["policy"] == str(run)
+    meta = json.loads((run / "policy" / "config.json").read_text())
+    assert meta["provenance"]["command"].startswith("midas bc --task door-unlock")
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -74,6 +74,9 @@ def test_extending_a_finished_run_matches_a_longer_run(tiny_base, door_unlock_de
     assert (tmp_path / "split/final_eval.json").exists()
     saved = json.loads((tmp_path / "split/config.json").read_text())
     assert saved["config"]["stage2"]["online_env_steps"] == 20
+    # the run folder keeps the provenance of the invocation that made it and of the one that extended it
+    assert saved["provenance"]["started"] and len(saved["resumed"]) == 1
+    assert json.loads((tmp_path / "split/final_eval.json").read_text())["provenance"]["finished"]
 
     def rows(name):  # the same episodes and evaluations at the same counters, whatever the wall-clock
         lines = (tmp_path / name / "metrics.jsonl").read_text().splitlines()

@@ -7,6 +7,8 @@ curve, and with the protocol's episodes at the end.
 
 Run folder (resumable by round): ``config.json``, ``metrics.jsonl``, ``learning_curve.png``, ``policy/`` (the
 current Stage I policy), ``successes/`` (the kept rollouts, a midas dataset), ``state.json``, ``final_eval.json``.
+config.json, the policy's config.json and final_eval.json carry the ``provenance`` of the invocation that wrote them
+(config.json lists each resume's under ``resumed``).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from midas.errors import MidasError
 from midas.evaluation import EVAL_SEED_OFFSET, evaluate
 from midas.flow_training import ChunkDataset, FlowTrainer
 from midas.io import atomic_write_json
+from midas.provenance import capture, finish, record_resume
 
 COLLECT_SEED_OFFSET = 10_000  # round r collects with seed 10,000 (r + 1) + run seed: never an evaluation seed
 
@@ -43,12 +46,14 @@ def round_train_config(config: Config) -> FlowTrainConfig:
 
 class FilteredBCRun:
     def __init__(self, stage1_folder: str | Path, task: str, reset: ResetDistribution, demos: list[Episode],
-                 config: Config, run_dir: str | Path, seed: int, quiet: bool = False):
+                 config: Config, run_dir: str | Path, seed: int, quiet: bool = False,
+                 provenance: dict[str, Any] | None = None):
         f = config.filtered_bc
         if min(f.rounds, f.rollouts_per_round, f.steps_per_round, f.eval_every_rounds) < 1:
             raise MidasError("filtered_bc.rounds, rollouts_per_round, steps_per_round and eval_every_rounds must be"
                              " positive integers.")
         self.config, self.task, self.reset, self.seed, self.quiet = config, task, reset, seed, quiet
+        self.provenance = provenance or capture()  # this invocation's: the commit and load behind what it writes
         self.stage1_folder, self.run_dir = Path(stage1_folder) / "policy", Path(run_dir)
         if not (self.stage1_folder / "config.json").exists():
             self.stage1_folder = Path(stage1_folder)  # given the policy folder itself
@@ -63,10 +68,12 @@ class FilteredBCRun:
                                       "wall_seconds": 0.0}
         if self.state_path.exists():
             self.state = {"wall_seconds": 0.0, **json.loads(self.state_path.read_text())}
+            record_resume(self.run_dir / "config.json", self.provenance)
         else:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             atomic_write_json(self.run_dir / "config.json", {"task": task, "seed": seed, "reset": reset.describe(),
-                                                            "demos": len(demos), "config": config.to_dict()})
+                                                            "demos": len(demos), "config": config.to_dict(),
+                                                            "provenance": self.provenance})
         self._clock = time.monotonic()  # wall_seconds counts from here, on top of the saved value on resume
 
     def policy_folder(self) -> Path:
@@ -124,7 +131,7 @@ class FilteredBCRun:
         if r == 0 and meta.get("base") not in (None, "default") and not Path(meta["base"]).is_absolute():
             meta["base"] = str((self.stage1_folder / meta["base"]).resolve())
         meta.update({"filtered_bc_round": r + 1, "demonstrations": len(self.demos) + len(kept),
-                     "steps": meta.get("steps", 0) + trainer.step})
+                     "steps": meta.get("steps", 0) + trainer.step, "provenance": finish(self.provenance)})
         if kept:
             write_episodes(self.run_dir / "successes", kept, overwrite=True)
         save_stage1_policy(policy, meta, self.run_dir / "policy")
@@ -143,7 +150,7 @@ class FilteredBCRun:
         path = self.run_dir / "final_eval.json"
         if not path.exists():
             result = self._evaluate(load_stage1(self.policy_folder()), self.config.stage2.eval_episodes)
-            atomic_write_json(path, result)
+            atomic_write_json(path, result | {"provenance": finish(self.provenance)})
         return json.loads(path.read_text())
 
 

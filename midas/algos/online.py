@@ -13,8 +13,9 @@ ends and every so many warmup steps)::
 Everything random comes from the run seed: episode ``i`` resets with ``episode_seed(seed, i)``; torch's and numpy's
 generators are saved with each checkpoint, so a resumed run reaches the state of an uninterrupted one.
 
-Run folder: ``config.json``, ``metrics.jsonl`` (one line per episode and per evaluation), ``learning_curve.png``,
-``state/`` (networks, optimisers, replay, RNG, counters), ``final_eval.json``.
+Run folder: ``config.json`` (with the ``provenance`` of the invocation that made it, and of each resume under
+``resumed``), ``metrics.jsonl`` (one line per episode and per evaluation), ``learning_curve.png``, ``state/`` (networks,
+optimisers, replay, RNG, counters), ``final_eval.json`` (with the ``provenance`` of the invocation that wrote it).
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ from midas.envs.resets import ResetDistribution
 from midas.errors import MidasError
 from midas.evaluation import EVAL_SEED_OFFSET, evaluate
 from midas.io import atomic_directory, atomic_write_json, atomic_write_text
+from midas.provenance import capture, finish, record_resume
 
 
 class FrozenBase:
@@ -124,8 +126,9 @@ class Stage2Run:
     """One Stage II run of MiDAS in ``run_dir`` (created, or resumed if it holds a state)."""
 
     def __init__(self, base_policy, task: str, reset: ResetDistribution, demos: list[Episode], config: Config,
-                 run_dir: str | Path, seed: int, quiet: bool = False):
+                 run_dir: str | Path, seed: int, quiet: bool = False, provenance: dict[str, Any] | None = None):
         self.config, self.seed, self.quiet = config, seed, quiet
+        self.provenance = provenance or capture()  # this invocation's: the commit and load behind what it writes
         self.run_dir = Path(run_dir)
         self.base = FrozenBase(base_policy)
         self.chunk_shape = tuple(base_policy.noise_shape)
@@ -143,6 +146,7 @@ class Stage2Run:
             self._load()
             if self.counters.phase == "done" and self.counters.online_env_steps < config.stage2.online_env_steps:
                 self._reopen()
+            record_resume(self.run_dir / "config.json", self.provenance)
         else:
             for episode in demos:
                 if not episode.success or episode.task != self.task:
@@ -156,7 +160,7 @@ class Stage2Run:
                 self.replay.success.add(transitions)
             atomic_write_json(self.run_dir / "config.json", {"task": self.task, "seed": seed,
                                                             "reset": reset.describe(), "demos": len(demos),
-                                                            "config": config.to_dict()})
+                                                            "config": config.to_dict(), "provenance": self.provenance})
         self._clock = time.monotonic()  # wall_seconds counts from here, on top of the checkpoint's value on resume
 
     # -- data ----------------------------------------------------------------------------------------------------------
@@ -311,7 +315,7 @@ class Stage2Run:
         if not path.exists():
             result = evaluate(self.policy(), self.task, self.config.stage2.eval_episodes, self.reset,
                               seed=EVAL_SEED_OFFSET + self.seed, env_config=self.config.env, quiet=self.quiet)
-            atomic_write_json(path, result.to_dict())
+            atomic_write_json(path, result.to_dict() | {"provenance": finish(self.provenance)})
         return json.loads(path.read_text())
 
     # -- persistence ---------------------------------------------------------------------------------------------------

@@ -6,7 +6,8 @@ trained fully; every other weight stays frozen. The loss is the generalist's own
 
 A Stage I policy folder holds only what changed, on top of its base checkpoint::
 
-    config.json           type midas-stage1, the base checkpoint (path and SHA-256), LoRA and training settings
+    config.json           type midas-stage1, the base checkpoint (path and SHA-256), LoRA and training settings,
+                          the provenance (commit, command, times, load) of the command that wrote it
     adapter.safetensors   LoRA weights and the action head
 """
 
@@ -28,6 +29,7 @@ from midas.data.episodes import Episode
 from midas.errors import MidasError
 from midas.flow_training import ChunkDataset, FlowTrainer, plot_loss
 from midas.io import atomic_directory, atomic_write_json
+from midas.provenance import finish
 from midas.policies.generalist.model import GeneralistConfig, GeneralistPolicy
 from midas.policies.language import InstructionEncoder
 
@@ -69,7 +71,7 @@ def trainable_state(policy: GeneralistPolicy) -> dict[str, torch.Tensor]:
 
 
 def train_stage1(base_path: Path | None, episodes: list[Episode], config: StageIConfig, out: str | Path, seed: int,
-                 quiet: bool = False) -> GeneralistPolicy:
+                 quiet: bool = False, provenance: dict[str, Any] | None = None) -> GeneralistPolicy:
     """Fine-tune the base checkpoint on ``episodes``; write ``OUT/policy`` (resumable through ``OUT/train``)."""
     from midas.policies.loading import DEFAULT_GENERALIST
 
@@ -88,7 +90,7 @@ def train_stage1(base_path: Path | None, episodes: list[Episode], config: StageI
             "base_sha256": file_sha256(base_folder / "model.safetensors"),
             "stage1": dataclasses.asdict(config), "tasks": tasks, "demonstrations": len(episodes),
             "demo_seeds": [ep.seed for ep in episodes], "seed": seed, "steps": trainer.step,
-            "train_seconds": round(trainer.seconds, 1)}
+            "train_seconds": round(trainer.seconds, 1), "provenance": finish(provenance)}
     save_stage1_policy(policy, meta, out / "policy")
     plot_loss(out / "train", out / "loss.png", f"Stage I on {len(episodes)} demo(s) of {', '.join(tasks)}")
     return policy
