@@ -12,6 +12,9 @@ BOOTSTRAP_RESAMPLES = 10_000
 PERMUTATION_RESAMPLES = 10_000
 EXACT_MAX_PAIRS = 16  # up to 2**16 sign patterns are enumerated; beyond that they are sampled
 STATS_SEED = 0
+# Fewer pairs get no interval: below 6 not even differences all of one sign reach p < 0.05 (2 / 2**n), and the
+# bootstrap of so few pairs is little more than their range.
+MIN_PAIRS_FOR_INTERVAL = 6
 
 
 def paired_differences(a: dict[Hashable, float], b: dict[Hashable, float]) -> tuple[list[Hashable], np.ndarray]:
@@ -53,15 +56,15 @@ def sign_flip_p_value(differences: np.ndarray, resamples: int = PERMUTATION_RESA
 def compare(a: dict[Hashable, float], b: dict[Hashable, float]) -> dict:
     """Paired comparison of a - b over their shared cells: n, mean, 95 % bootstrap interval, sign-flip p-value.
 
-    The interval and the test need two pairs at least (one pair has no spread); a difference is called significant
-    only where the interval excludes 0.
+    The test needs two pairs at least, the interval MIN_PAIRS_FOR_INTERVAL; a difference is called significant only
+    where the interval excludes 0.
     """
     cells, d = paired_differences(a, b)
     result = {"n": len(d), "cells": cells, "mean_difference": float(d.mean()) if len(d) else None, "ci95": None,
               "p_value": None, "test": None, "significant": False}
     if len(d) >= 2:
-        low, high = bootstrap_mean_ci(d)
         result["p_value"], result["test"] = sign_flip_p_value(d)
-        result["ci95"] = [low, high]
-        result["significant"] = low > 0 or high < 0
+    if len(d) >= MIN_PAIRS_FOR_INTERVAL:
+        low, high = bootstrap_mean_ci(d)
+        result["ci95"], result["significant"] = [low, high], low > 0 or high < 0
     return result

@@ -46,11 +46,13 @@ def test_pairs_are_only_the_shared_cells():
     assert result["n"] == 2 and result["mean_difference"] == 0.0
 
 
-def test_one_pair_or_none_has_no_interval():
-    assert compare({0: 1.0}, {1: 0.0}) | {"cells": []} == {"n": 0, "cells": [], "mean_difference": None, "ci95": None,
-                                                         "p_value": None, "test": None, "significant": False}
+def test_too_few_pairs_have_no_interval_and_are_never_significant():
+    assert compare({0: 1.0}, {1: 0.0}) == {"n": 0, "cells": [], "mean_difference": None, "ci95": None,
+                                           "p_value": None, "test": None, "significant": False}
     one = compare({0: 1.0}, {0: 0.0})
-    assert one["n"] == 1 and one["mean_difference"] == 1.0 and one["ci95"] is None and not one["significant"]
+    assert one["n"] == 1 and one["mean_difference"] == 1.0 and one["p_value"] is None and one["ci95"] is None
+    five = compare({i: 10.0 + i for i in range(5)}, {i: 0.0 for i in range(5)})  # all of one sign: p = 2 / 32
+    assert five["p_value"] == pytest.approx(1 / 16) and five["ci95"] is None and not five["significant"]
 
 
 def test_the_fixed_seed_makes_the_numbers_reproducible():
