@@ -11,8 +11,10 @@ columns differ only in the method. Each step is a ``midas`` CLI call with its lo
 
 A finished step is skipped and an interrupted RL run continues with ``--resume``, so running the same bench again
 completes it. ``aggregate`` writes ``table.md`` (rows tasks and their average, columns methods, mean +- std over seeds,
-best in bold), ``curves/TASK.png`` (success against env steps, mean line, std band and thin per-seed lines per
-method), ``results.json`` and ``runs/*.json`` (one per run: its final evaluation, curve, commands and minutes).
+best in bold; paired comparisons of the methods; where the records came from), ``curves/TASK.png`` (success against
+env steps, mean line, std band and thin per-seed lines per method), ``results.json`` and ``runs/*.json`` (one per run:
+its final evaluation, curve, commands, minutes, resolved config, evaluation seed, source and the provenance its midas
+command recorded when it ran: commit, times, machine load).
 """
 
 from __future__ import annotations
@@ -34,6 +36,8 @@ import numpy as np
 from midas.errors import MidasError
 from midas.evaluation import EVAL_SEED_OFFSET
 from midas.io import atomic_write_json, atomic_write_text, ensure_writable_dir
+from midas.stats import (BOOTSTRAP_RESAMPLES, EXACT_MAX_PAIRS, MIN_PAIRS_FOR_INTERVAL, PERMUTATION_RESAMPLES,
+                         STATS_SEED, compare)
 
 
 def run_midas(args: list[str], log: Path) -> None:
@@ -231,8 +235,8 @@ class Bench:
             rec = self.record_if_done(*job)
             if rec is None:
                 task, method, seed = job
-                saved = [d / "runs" / f"{task}-{method}-s{seed}.json" for d in [self.config.out, *merge]]
-                rec = next((read_record(p) for p in saved if p.exists()), None)
+                saved = [(d, d / "runs" / f"{task}-{method}-s{seed}.json") for d in [self.config.out, *merge]]
+                rec = next((read_record(p) | {"source": str(d)} for d, p in saved if p.exists()), None)
             if rec is not None:
                 records.append(rec)
         return records
@@ -259,11 +263,23 @@ class Bench:
                   f" {c.episodes} evaluation episodes, seeds {','.join(map(str, c.seeds))}."]
         if seconds is not None:
             header.append(f"Wall-clock of this invocation: {seconds / 60:.1f} min ({len(records)} runs finished).")
-        atomic_write_text(out / "table.md", "\n".join([*header, "", *table_lines(records, c.tasks, c.methods)]) + "\n")
+        paired, sources = paired_comparisons(records, c.methods), self.sources(records)
+        body = [*table_lines(records, c.tasks, c.methods), *paired_lines(paired), *source_lines(sources, records)]
+        atomic_write_text(out / "table.md", "\n".join([*header, "", *body]) + "\n")
         atomic_write_json(out / "results.json", {"config": {**c.__dict__, "out": str(c.out), "runs": str(c.runs)},
-                                                 "runs": records})
+                                                 "runs": records, "paired": paired, "sources": sources})
         for task in c.tasks:
             plot_curves([r for r in records if r["task"] == task], task, out / "curves" / f"{task}.png")
+
+    def sources(self, records: list[dict[str, Any]]) -> dict[str, int]:
+        """Records per folder they were read from: this bench's run folders (counted together), its own results
+        folder, or a --merge folder."""
+        counts: dict[str, int] = {}
+        for rec in records:
+            source = rec.get("source") or "unknown"
+            folder = str(self.config.runs) if Path(source).is_relative_to(self.config.runs) else source
+            counts[folder] = counts.get(folder, 0) + 1
+        return counts
 
 
 def read_record(path: Path) -> dict[str, Any]:
@@ -276,16 +292,33 @@ def read_record(path: Path) -> dict[str, Any]:
     except ValueError as error:
         raise MidasError(f"{path} is not a per-run record of midas bench ({error}): expected the JSON that"
                          " `midas bench` writes under RESULTS/runs/.") from error
-    return rec
+    return {"provenance": None, "config": None, "eval_seed": None} | rec  # records made before these were kept
+
+
+EVAL_SETTINGS = ("policy", "task", "instruction", "reset", "seed", "episodes", "max_steps", "num_envs")
 
 
 def record(task: str, method: str, seed: int, result: Path, commands: list[list[str]]) -> dict[str, Any]:
+    """The per-run record of a finished run: its numbers, and what is needed to trust and redo them."""
     data = json.loads(result.read_text())
     rec = {"task": task, "method": method, "seed": seed, "success_rate": data["success_rate"],
            "episodes": data["episodes"], "ci95": data.get("ci95"), "mean_length": data.get("mean_length"),
-           "commands": [" ".join(c) for c in commands]}
-    metrics = result.parent / "metrics.jsonl"
-    if METHODS[method].kind != "eval" and metrics.exists():
+           "commands": [" ".join(c) for c in commands], "eval_seed": data.get("seed"),
+           "provenance": data.get("provenance")}  # None: written before midas recorded it
+    if METHODS[method].kind == "eval":
+        rec["config"] = {k: data[k] for k in EVAL_SETTINGS if k in data}
+        rec["source"] = str(result)
+        if "seconds" in data:
+            rec["wall_minutes"] = round(data["seconds"] / 60, 1)
+        return rec
+    run_dir = result.parent
+    rec["config"], rec["source"] = run_config(run_dir), str(run_dir)
+    if rec["provenance"] is not None and (run_dir / "config.json").exists():
+        # the final evaluation's invocation may be a resume: keep the one that made the run folder and every resume
+        saved = json.loads((run_dir / "config.json").read_text())
+        rec["provenance"] |= {"run_started": saved.get("provenance"), "resumed": saved.get("resumed", [])}
+    metrics = run_dir / "metrics.jsonl"
+    if metrics.exists():
         rows = [json.loads(line) for line in metrics.read_text().splitlines() if line]
         rec["curve"] = [{"env_steps": r["env_steps"], "primitive_steps": r["primitive_steps"],
                          "success_rate": r["success_rate"]} for r in rows if r.get("phase") == "eval"]
@@ -293,6 +326,17 @@ def record(task: str, method: str, seed: int, result: Path, commands: list[list[
         if timed:
             rec["wall_minutes"] = round((timed[-1] + data.get("seconds", 0.0)) / 60, 1)
     return rec
+
+
+def run_config(run_dir: Path) -> dict[str, Any] | None:
+    """The resolved config a midas rl / filtered-bc run folder ran with (its config.json, provenance aside) and the
+    arguments it was started with (run.json, under ``arguments``); None if the folder holds neither."""
+    config, arguments = run_dir / "config.json", run_dir / "run.json"
+    if not config.exists() and not arguments.exists():
+        return None
+    saved = json.loads(config.read_text()) if config.exists() else {}
+    resolved = {k: v for k, v in saved.items() if k not in ("provenance", "resumed")}
+    return resolved | ({"arguments": json.loads(arguments.read_text())} if arguments.exists() else {})
 
 
 def table_lines(records: list[dict[str, Any]], tasks: list[str], methods: list[str]) -> list[str]:
@@ -323,6 +367,9 @@ def table_lines(records: list[dict[str, Any]], tasks: list[str], methods: list[s
         best = max(mean for mean, _ in cells)
         text = [f"**{s}**" if mean == best and mean >= 0 else s for mean, s in cells]
         lines.append(f"| {name} | " + " | ".join(text) + " |")
+    lines += ["", f"± is the population standard deviation (np.std, ddof=0) over seeds of the cell's per-seed success."
+                  f" The average row: per seed that has a run of all {len(tasks)} tasks, the mean over those"
+                  f" {len(tasks)} tasks; then the mean ± the same std over those seeds."]
     if len({len(v) for v in by.values()}) > 1:
         lines += ["", f"Unequal numbers of seeds: cells average the seeds finished so far; (n=k) marks a cell of"
                       f" k < {most} seeds."]
@@ -345,6 +392,63 @@ def wall_clock_lines(records: list[dict[str, Any]], tasks: list[str], methods: l
             values = [r["wall_minutes"] for r in timed if r["task"] == task and r["method"] == m]
             cells.append(f"{np.mean(values):.1f} (n={len(values)})" if values else "-")
         lines.append(f"| {task} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def paired_comparisons(records: list[dict[str, Any]], methods: list[str]) -> list[dict[str, Any]]:
+    """Every pair of the table's methods, A (the later column) - B (the earlier), over the (task, seed) cells where
+    both have a record: success differences in percentage points (``midas.stats.compare``)."""
+    success = {m: {(r["task"], r["seed"]): 100 * r["success_rate"] for r in records if r["method"] == m}
+               for m in methods}
+    rows = []
+    for i, b in enumerate(methods):
+        for a in methods[i + 1:]:
+            result = compare(success[a], success[b])
+            if result["n"]:
+                rows.append({"a": a, "b": b, "unit": "percentage points of success", **result,
+                             "cells": [list(cell) for cell in result["cells"]]})
+    return rows
+
+
+def paired_lines(paired: list[dict[str, Any]]) -> list[str]:
+    """The paired comparisons as markdown, with how they were computed."""
+    if not paired:
+        return []
+    lines = ["", "## Paired comparisons", "",
+             "A − B in percentage points of success over the (task, seed) cells where both have a run (n pairs): the"
+             f" mean difference, its 95 % percentile bootstrap interval ({BOOTSTRAP_RESAMPLES:,} resamples of the"
+             f" pairs with replacement, numpy seed {STATS_SEED}) and a two-sided paired sign-flip permutation p-value"
+             f" (exact over all 2^n sign patterns up to n = {EXACT_MAX_PAIRS}, else {PERMUTATION_RESAMPLES:,} sampled)."
+             f" The interval needs {MIN_PAIRS_FOR_INTERVAL} pairs at least (below that no sign pattern reaches"
+             " p < 0.05). A difference is marked significant where the interval excludes 0; the percentile bootstrap"
+             " of a few pairs is narrow, so read it with the p-value. The two runs of a pair share the"
+             " demonstrations, pi_base^K and the evaluation seed.", "",
+             "| A − B | n | mean | 95 % CI | p | |", "|---|---|---|---|---|---|"]
+    for row in paired:
+        ci = "-" if row["ci95"] is None else f"[{row['ci95'][0]:+.1f}, {row['ci95'][1]:+.1f}]"
+        p = "-" if row["p_value"] is None else f"{row['p_value']:.3g}"
+        mark = "**significant**" if row["significant"] else ""
+        pair = f"{row['a']} − {row['b']}"
+        lines.append(f"| {pair} | {row['n']} | {row['mean_difference']:+.1f} | {ci} | {p} | {mark} |")
+    return lines
+
+
+def source_lines(sources: dict[str, int], records: list[dict[str, Any]]) -> list[str]:
+    """Where the records came from (folders, and the code commits their runs recorded)."""
+    if not records:
+        return []
+    lines = ["", "## Sources", "", "| records | read from |", "|---|---|"]
+    lines += [f"| {n} | {folder} |" for folder, n in sources.items()]
+    commits: dict[str, int] = {}
+    for rec in records:
+        prov = rec.get("provenance") or {}
+        commit = prov.get("git_commit")
+        name = ("without provenance (made before midas recorded it)" if not prov
+                else "without a git commit (not run from a checkout)" if commit is None
+                else f"at {commit[:12]}" + (" with uncommitted changes under midas/" if prov.get("git_dirty") else ""))
+        commits[name] = commits.get(name, 0) + 1
+    lines += ["", "Code of the runs (the commit each midas command recorded when it wrote its result): "
+              + "; ".join(f"{n} {name}" for name, n in commits.items()) + "."]
     return lines
 
 

@@ -2,7 +2,7 @@ import json
 
 import pytest
 
-from midas.bench import table_lines
+from midas.bench import paired_comparisons, paired_lines, table_lines
 from midas.cli import main
 from tests.test_cli import TINY_ADAPT
 
@@ -28,9 +28,21 @@ def test_bench_runs_the_grid_and_resumes_without_redoing_finished_runs(tmp_path,
     assert midas_run["episodes"] == 2 and midas_run["curve"] and "midas rl" in midas_run["commands"][-1]
     assert (out / "curves" / "door-unlock.png").exists() and (out / "runs" / "door-unlock-midas-s0.json").exists()
     bc_run = next(r for r in results["runs"] if r["method"] == "bc")
-    assert midas_run["wall_minutes"] >= 0 and "wall_minutes" not in bc_run  # the RL run timed itself
+    assert midas_run["wall_minutes"] >= 0 and bc_run["wall_minutes"] >= 0  # the RL run and the evaluation timed themselves
+    # provenance: what each run ran with, recorded by its midas command when it ran
+    for run in results["runs"]:
+        assert run["eval_seed"] == 1000 and run["provenance"]["finished"] and "load_avg" in run["provenance"]
+    assert midas_run["provenance"]["command"].startswith("midas rl --task door-unlock")
+    assert midas_run["provenance"]["run_started"]["started"] and midas_run["provenance"]["resumed"] == []
+    assert midas_run["config"]["config"]["stage2"]["eval_episodes"] == 2 and midas_run["config"]["arguments"]["seed"] == 0
+    assert "provenance" not in midas_run["config"]  # kept once, under provenance
+    assert bc_run["config"]["policy"] == str(runs / "door-unlock" / "s0" / "stage1") and bc_run["config"]["seed"] == 1000
+    assert midas_run["source"] == str(runs / "door-unlock" / "s0" / "midas")
+    assert {(p["a"], p["b"]) for p in results["paired"]} == {("bc", "zero-shot"), ("midas", "zero-shot"), ("midas", "bc")}
     table = (out / "table.md").read_text()
     assert "| door-unlock |" in table and "| **average** |" in table and "Wall-clock per run" in table
+    assert "## Paired comparisons" in table and "| midas − bc | 1 |" in table  # one pair: no interval
+    assert f"| 3 | {runs} |" in table and "3 at " in table
     assert table.startswith("`midas bench --tasks door-unlock --methods zero-shot,bc,midas --seeds 0, ")
 
 
@@ -64,7 +76,13 @@ def test_report_only_merges_the_records_of_other_benches(tmp_path, capsys):
     assert main(argv) == 0
     assert "| door-unlock | - | - |" in (tmp_path / "merged" / "table.md").read_text()  # nothing finished here
     assert main([*argv, "--merge", str(other)]) == 0
-    assert "| door-unlock | **60.0 ± 0.0** | - |" in (tmp_path / "merged" / "table.md").read_text()
+    table = (tmp_path / "merged" / "table.md").read_text()
+    assert "| door-unlock | **60.0 ± 0.0** | - |" in table
+    assert f"| 1 | {other} |" in table and "1 without provenance" in table  # written before provenance was kept
+    merged = json.loads((tmp_path / "merged" / "results.json").read_text())["runs"][0]
+    assert merged["source"] == str(other) and merged["provenance"] is None
+    assert main(argv) == 0  # now read back from this bench's own per-run JSON
+    assert f"| 1 | {tmp_path / 'merged'} |" in (tmp_path / "merged" / "table.md").read_text()
     (other / "runs" / "door-unlock-zero-shot-s0.json").write_text(json.dumps({"task": "door-unlock"}))
     (tmp_path / "merged" / "runs" / "door-unlock-zero-shot-s0.json").unlink()
     capsys.readouterr()
@@ -84,7 +102,24 @@ def test_table_is_mean_and_std_over_seeds_with_the_best_in_bold():
     assert lines[3] == "| b | **60.0 ± 0.0** | 50.0 ± 0.0 |"
     # average: per seed the mean over tasks (bc 40, 50; midas 70, 75), then mean +- std over seeds
     assert lines[4] == "| **average** | 45.0 ± 5.0 | **72.5 ± 2.5** |"
+    assert "population standard deviation (np.std, ddof=0)" in lines[6] and "all 2 tasks" in lines[6]
     assert not any("Wall-clock" in line for line in lines)  # no run logged its time
+
+
+def test_paired_comparisons_pair_the_shared_cells_later_column_minus_earlier():
+    records = [{"task": t, "method": "bc", "seed": s, "success_rate": 0.5} for t in "ab" for s in range(3)]
+    records += [{"task": t, "method": "midas", "seed": s, "success_rate": 0.8 + 0.02 * s} for t in "ab" for s in range(3)]
+    records += [{"task": "a", "method": "dsrl", "seed": s, "success_rate": [0.4, 0.6][s]} for s in range(2)]
+    paired = {(p["a"], p["b"]): p for p in paired_comparisons(records, ["bc", "midas", "dsrl"])}
+    assert set(paired) == {("midas", "bc"), ("dsrl", "bc"), ("dsrl", "midas")}
+    gain = paired[("midas", "bc")]
+    assert gain["n"] == 6 and gain["mean_difference"] == pytest.approx(32.0) and gain["significant"]
+    assert gain["p_value"] == pytest.approx(2 / 64) and gain["ci95"][0] > 0
+    even = paired[("dsrl", "bc")]  # -10 and +10 on the two cells dsrl ran
+    assert even["cells"] == [["a", 0], ["a", 1]] and even["mean_difference"] == 0.0 and not even["significant"]
+    lines = paired_lines(list(paired.values()))
+    assert "| midas − bc | 6 | +32.0 | [+30.7, +33.3] | 0.0312 | **significant** |" in lines
+    assert paired_comparisons(records, ["bc", "midas"]) == paired_comparisons(list(reversed(records)), ["bc", "midas"])
 
 
 def test_table_marks_cells_with_fewer_seeds():
