@@ -184,6 +184,10 @@ class StageIIConfig:
     the paper or the release: 0). The release explores through pi0.5's stochastic chunks; the generalist here was
     pretrained on deterministic scripted experts, so pi_base^K's chunks hardly vary (results/stage2/
     noise_sensitivity.md) and without noise the online data holds one action per state."""
+    precision: str = "fp32"
+    """Precision of the critics' matmuls in TD updates and PA-RL: "fp32", or "bf16" (bfloat16 autocast: on a CPU with
+    AMX / AVX-512 BF16 the PA-RL ascent runs ~2x faster; weights, losses, TD targets and actions stay float32;
+    agreement with fp32 is tested, speed in benchmarks/update_cost.py). Not a paper setting: fp32 in both presets."""
     critic_updates_per_step: float = 30
     """Critic updates per chunked env step (PARL table: 30); a fraction spreads them (0.25: one per 4 chunks)."""
     actor_updates_per_step: float = 10

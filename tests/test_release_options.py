@@ -29,9 +29,15 @@ class PeakedCritic(nn.Module):
         super().__init__()
         self.peak, self.num_critics = peak, num_critics
 
-    def forward(self, embedding, chunk, context=None):
-        q = -(chunk - self.peak[:, None]).pow(2).sum(-1)
+    def state_features(self, embedding, context=None):
+        return self.peak
+
+    def q_from_features(self, peak, chunk):
+        q = -(chunk - peak[:, None]).pow(2).sum(-1)
         return q[None].expand(self.num_critics, -1, -1)
+
+    def forward(self, embedding, chunk, context=None):
+        return self.q_from_features(self.state_features(embedding), chunk)
 
 
 def batch_with_base(base_chunk: torch.Tensor) -> dict[str, torch.Tensor]:

@@ -15,10 +15,12 @@ from midas.config import StageIIConfig
 from midas.errors import MidasError
 from midas.rl.losses import (
     DISTILLATION_LOSSES,
+    PRECISIONS,
     TARGET_REDUCTIONS,
     best_refined,
     critic_loss,
     distillation_loss,
+    matmul_precision,
     refine_elites,
     td_target,
     warmup_actor_loss,
@@ -47,6 +49,8 @@ class ResidualAgent(ResidualActorCritic):
         if config.distillation_target not in DISTILLATION_TARGETS:
             raise MidasError(f"stage2.distillation_target is {config.distillation_target!r}: expected one of"
                              f" {DISTILLATION_TARGETS}.")
+        if config.precision not in PRECISIONS:
+            raise MidasError(f"stage2.precision is {config.precision!r}: expected one of {PRECISIONS}.")
         if config.online_action not in ONLINE_ACTIONS:
             raise MidasError(f"stage2.online_action is {config.online_action!r}: expected one of {ONLINE_ACTIONS}.")
         if config.exploration_std < 0:
@@ -105,12 +109,13 @@ class ResidualAgent(ResidualActorCritic):
         with torch.no_grad():
             next_chunk = self.project(self.actor.sample(batch["next_embedding"], batch["next_base_chunk"], 1),
                                       batch["next_base_chunk"])  # [B, 1, A']
-            next_q = self.target_critics(batch["next_embedding"], next_chunk)[..., 0]  # [J, B]
+            with matmul_precision(self.config.precision):
+                next_q = self.target_critics(batch["next_embedding"], next_chunk)[..., 0].float()  # [J, B]
             target = td_target(batch["reward"], batch["discount"], batch["terminal"], next_q,
                                self.config.target_reduction)
             if self.config.clip_targets:  # rewards are -1 or 0 per chunk: every value lies in [-1 / (1 - gamma^C), 0]
                 target = target.clamp(-1.0 / (1.0 - self.gamma ** self.chunk_shape[0]), 0.0)
-        loss = critic_loss(self.critics, batch["embedding"], batch["chunk"], target)
+        loss = critic_loss(self.critics, batch["embedding"], batch["chunk"], target, precision=self.config.precision)
         norm = self._step(self.critic_optimizer, self.critics.parameters(), loss)
         polyak_update(self.target_critics, self.critics, self.config.tau)
         return {"critic_loss": loss.item() / self.config.num_critics, "critic_grad_norm": norm,
@@ -135,7 +140,7 @@ class ResidualAgent(ResidualActorCritic):
         box = self.trust_box(batch["base_chunk"]) if self.trust_radius is not None else (None, None)
         # The distillation regresses the actor's unprojected mean onto the in-box elites, so it is pulled inside.
         refined, q_before, q_after = refine_elites(self.critics, batch["embedding"], candidates, c.elites,
-                                                   c.parl_steps, c.parl_step_size, *box)
+                                                   c.parl_steps, c.parl_step_size, *box, precision=c.precision)
         target = best_refined(refined, q_after) if c.distillation_target == "best" else refined
         loss = distillation_loss(self.actor, batch["embedding"], batch["base_chunk"], target, c.distillation,
                                  c.learn_std)

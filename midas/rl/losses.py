@@ -30,9 +30,11 @@ def td_target(reward: torch.Tensor, discount: torch.Tensor, terminal: torch.Tens
 
 
 def critic_loss(critics: CriticEnsemble, embedding: torch.Tensor, chunk: torch.Tensor,
-                target: torch.Tensor, context: torch.Tensor | None = None) -> torch.Tensor:
-    """Sum over the J critics of the mean squared TD error (each critic regresses the same target)."""
-    q = critics(embedding, chunk.flatten(1)[:, None], context)[..., 0]  # [J, B]
+                target: torch.Tensor, context: torch.Tensor | None = None, precision: str = "fp32") -> torch.Tensor:
+    """Sum over the J critics of the mean squared TD error (each critic regresses the same target); the forward's
+    matmuls in ``precision``, the loss in float32."""
+    with matmul_precision(precision):
+        q = critics(embedding, chunk.flatten(1)[:, None], context)[..., 0].float()  # [J, B]
     return F.mse_loss(q, target.detach()[None].expand_as(q), reduction="none").mean(dim=1).sum()
 
 
@@ -61,35 +63,53 @@ def best_refined(refined: torch.Tensor, q_after: torch.Tensor) -> torch.Tensor:
     return refined[torch.arange(refined.shape[0]), best][:, None]
 
 
+PRECISIONS = ("fp32", "bf16")
+
+
+def matmul_precision(precision: str):
+    """A context in which the critics' matmuls run in bfloat16 ("bf16": AMX / AVX-512 BF16 on CPUs that have them,
+    tensor cores on GPUs) or as they are ("fp32"). Weights, losses, targets and actions stay float32."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"Unknown precision {precision!r}: expected one of {PRECISIONS}.")
+    return torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16")
+
+
 def refine_elites(critics: CriticEnsemble, embedding: torch.Tensor, candidates: torch.Tensor, elites: int,
                   steps: int, step_size: float, low: torch.Tensor | None = None,
-                  high: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                  high: torch.Tensor | None = None, precision: str = "fp32"
+                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """PA-RL's action optimisation: keep the top-M of the K candidates by mean ensemble Q, then ``steps`` of
     gradient ascent on the mean Q with ``step_size``, kept inside the action box [-1, 1] or inside [low, high]
     (tensors broadcastable to [B, M, A']: a trust region around the base chunk).
 
+    The critics' state features are computed once and shared by the ranking, every ascent step and the final
+    scoring; with ``precision="bf16"`` their matmuls run in bfloat16 while the actions and their updates stay float32.
     Returns (refined elites [B, M, A'], their Q before refinement [B, M], after [B, M]).
     """
-    with torch.no_grad():
-        state = embedding.detach()
-        q = critics(state, candidates).mean(dim=0)  # [B, K]
-        top = q.topk(elites, dim=1).indices
-        actions = candidates.gather(1, top[..., None].expand(-1, -1, candidates.shape[-1])).clone()
-        q_before = q.gather(1, top)
+    def mean_q(actions: torch.Tensor) -> torch.Tensor:
+        with matmul_precision(precision):
+            return critics.q_from_features(features, actions).float().mean(dim=0)
+
     for p in critics.parameters():
         p.requires_grad_(False)
     try:
+        with torch.no_grad():
+            with matmul_precision(precision):
+                features = critics.state_features(embedding.detach())
+            q = mean_q(candidates)  # [B, K]
+            top = q.topk(elites, dim=1).indices
+            actions = candidates.gather(1, top[..., None].expand(-1, -1, candidates.shape[-1])).clone()
+            q_before = q.gather(1, top)
         for _ in range(steps):
             actions.requires_grad_(True)
-            value = critics(state, actions).mean(dim=0).sum()
-            (grad,) = torch.autograd.grad(value, actions)
-            actions = (actions.detach() + step_size * grad).clamp(-1.0 if low is None else low,
-                                                                  1.0 if high is None else high)
+            (grad,) = torch.autograd.grad(mean_q(actions).sum(), actions)
+            actions = (actions.detach() + step_size * grad.float()).clamp(-1.0 if low is None else low,
+                                                                          1.0 if high is None else high)
+        with torch.no_grad():
+            q_after = mean_q(actions)
     finally:
         for p in critics.parameters():
             p.requires_grad_(True)
-    with torch.no_grad():
-        q_after = critics(state, actions).mean(dim=0)
     return actions.detach(), q_before, q_after
 
 

@@ -140,14 +140,29 @@ class CriticEnsemble(nn.Module):
 
     def forward(self, embedding: torch.Tensor, chunk: torch.Tensor, context: torch.Tensor | None = None) -> torch.Tensor:
         """``context`` [B, E] (DICE-RL: the flattened base chunk) joins the state when the ensemble has ``context_dim``."""
-        b, k, _ = chunk.shape
+        return self.q_from_features(self.state_features(embedding, context), chunk)
+
+    def state_features(self, embedding: torch.Tensor, context: torch.Tensor | None = None) -> torch.Tensor:
+        """The state's part of every member's first layer, bias included: [J, B, H].
+
+        The first layer is linear in [state, chunk], so it splits into W_s state + W_a chunk; PA-RL scores and refines
+        many chunks at the same states, and computes this part once per batch instead of once per chunk and step.
+        """
         state = self.bottleneck(embedding)
         if self.context_dim:
             state = torch.cat([state, context.flatten(1)], dim=-1)
-        state = state[:, None].expand(b, k, -1)
-        x = torch.cat([state, chunk], dim=-1).reshape(1, b * k, -1).expand(self.num_critics, -1, -1)
-        for i, (w, bias) in enumerate(zip(self.weights, self.biases)):
-            x = torch.baddbmm(bias, x, w)
+        w = self.weights[0][:, :state.shape[-1]]  # [J, S, H]
+        return torch.baddbmm(self.biases[0], state[None].expand(self.num_critics, -1, -1), w)
+
+    def q_from_features(self, features: torch.Tensor, chunk: torch.Tensor) -> torch.Tensor:
+        """Q [J, B, K] of chunks [B, K, A'] at states whose :meth:`state_features` are ``features`` [J, B, H]."""
+        b, k, values = chunk.shape
+        w = self.weights[0][:, -values:]  # [J, A', H]
+        x = torch.bmm(chunk.reshape(1, b * k, values).expand(self.num_critics, -1, -1), w)
+        x = (x.view(self.num_critics, b, k, -1) + features[:, :, None]).view(self.num_critics, b * k, -1)
+        for i, (weight, bias) in enumerate(zip(self.weights, self.biases)):
+            if i:
+                x = torch.baddbmm(bias, x, weight)
             if i < len(self.weights) - 1:
                 if self.layer_norm:
                     x = F.layer_norm(x, x.shape[-1:]) * self.norm_scales[i] + self.norm_shifts[i]

@@ -1,0 +1,81 @@
+"""stage2.precision="bf16" against the float32 reference: Q values, refined elites and a short TD run agree."""
+
+import dataclasses
+
+import pytest
+import torch
+
+from midas.algos.residual import ResidualAgent
+from midas.config import StageIIConfig
+from midas.errors import MidasError
+from midas.rl.losses import matmul_precision, refine_elites
+from midas.rl.networks import CriticEnsemble
+
+EMBED, VALUES = 32, 40  # a chunk of 10 x 4, as Meta-World's
+
+
+def paper_sized_critics(seed: int = 0) -> CriticEnsemble:
+    torch.manual_seed(seed)
+    return CriticEnsemble(EMBED, VALUES, num_critics=10, bottleneck_dim=200, hidden=(512, 512, 512), layer_norm=True)
+
+
+def test_hoisted_state_features_give_the_same_q_as_the_full_forward():
+    critics = paper_sized_critics()
+    embedding, chunks = torch.randn(8, EMBED), torch.rand(8, 5, VALUES) * 2 - 1
+    with torch.no_grad():
+        state = critics.bottleneck(embedding)[:, None].expand(8, 5, -1)
+        x = torch.cat([state, chunks], dim=-1).reshape(1, 40, -1).expand(10, -1, -1)
+        first = torch.baddbmm(critics.biases[0], x, critics.weights[0]).view(10, 8, 5, -1)
+        hoisted = critics.state_features(embedding)[:, :, None] + torch.einsum(
+            "bka,jah->jbkh", chunks, critics.weights[0][:, -VALUES:])
+    torch.testing.assert_close(hoisted, first, atol=1e-5, rtol=1e-5)
+
+
+def test_bf16_q_values_agree_with_fp32():
+    critics = paper_sized_critics()
+    embedding, chunks = torch.randn(64, EMBED), torch.rand(64, 17, VALUES) * 2 - 1
+    with torch.no_grad():
+        reference = critics(embedding, chunks)
+        with matmul_precision("bf16"):
+            fast = critics(embedding, chunks).float()
+    # bfloat16 keeps 8 bits of mantissa (~0.4 % per rounding); through 4 layers the error stays a few % of Q's scale
+    assert (fast - reference).abs().max() <= 0.1 * reference.abs().mean()
+
+
+def test_bf16_refined_elites_agree_with_fp32():
+    critics = paper_sized_critics()
+    embedding, candidates = torch.randn(64, EMBED), torch.rand(64, 1, VALUES) * 1.6 - 0.8
+    # one candidate per state, so both paths refine the same chunk; a large step makes the ascent move it
+    reference, _, q_reference = refine_elites(critics, embedding, candidates, 1, 10, 0.1)
+    fast, _, q_fast = refine_elites(critics, embedding, candidates, 1, 10, 0.1, precision="bf16")
+    moved = (reference - candidates).abs().max()
+    assert moved > 0.01  # the comparison means something
+    assert (fast - reference).abs().max() <= 0.1 * moved
+    assert (q_fast - q_reference).abs().max() <= 0.1 * q_reference.abs().mean()
+
+
+def test_bf16_td_loss_curve_stays_close_to_fp32():
+    config = dataclasses.replace(StageIIConfig(), hidden=(256, 256, 256), num_critics=4)
+    batches = []
+    generator = torch.Generator().manual_seed(0)
+    for _ in range(40):
+        batches.append({"embedding": torch.randn(32, EMBED, generator=generator),
+                        "next_embedding": torch.randn(32, EMBED, generator=generator),
+                        "chunk": torch.rand(32, 10, 4, generator=generator) * 2 - 1,
+                        "base_chunk": torch.rand(32, 10, 4, generator=generator) * 2 - 1,
+                        "next_base_chunk": torch.rand(32, 10, 4, generator=generator) * 2 - 1,
+                        "reward": -torch.ones(32), "discount": torch.full((32,), 0.999 ** 10),
+                        "terminal": (torch.rand(32, generator=generator) < 0.1).float()})
+    curves = {}
+    for precision in ("fp32", "bf16"):
+        torch.manual_seed(1)
+        agent = ResidualAgent(EMBED, (10, 4), dataclasses.replace(config, precision=precision))
+        curves[precision] = torch.tensor([agent.critic_update(b)["critic_loss"] for b in batches])
+    assert curves["fp32"][-1] < 0.8 * curves["fp32"][0]  # the critics learn
+    relative = (curves["bf16"] - curves["fp32"]).abs() / curves["fp32"]
+    assert relative.max() < 0.05
+
+
+def test_unknown_precision_is_refused():
+    with pytest.raises(MidasError, match="stage2.precision"):
+        ResidualAgent(EMBED, (10, 4), dataclasses.replace(StageIIConfig(), precision="fp8"))
