@@ -420,8 +420,8 @@ def paired_lines(paired: list[dict[str, Any]]) -> list[str]:
              f" pairs with replacement, numpy seed {STATS_SEED}) and a two-sided paired sign-flip permutation p-value"
              f" (exact over all 2^n sign patterns up to n = {EXACT_MAX_PAIRS}, else {PERMUTATION_RESAMPLES:,} sampled)."
              f" The interval needs {MIN_PAIRS_FOR_INTERVAL} pairs at least (below that no sign pattern reaches"
-             " p < 0.05). A difference is marked significant where the interval excludes 0; the percentile bootstrap"
-             " of a few pairs is narrow, so read it with the p-value. The two runs of a pair share the"
+             " p < 0.05). A difference is marked significant where the interval excludes 0 and p < 0.05 (the"
+             " percentile bootstrap of a few pairs runs narrow; the permutation test does not). The two runs of a pair share the"
              " demonstrations, pi_base^K and the evaluation seed.", "",
              "| A − B | n | mean | 95 % CI | p | |", "|---|---|---|---|---|---|"]
     for row in paired:

@@ -53,11 +53,12 @@ def sign_flip_p_value(differences: np.ndarray, resamples: int = PERMUTATION_RESA
     return float((extreme.sum() + 1) / (resamples + 1)), f"sign-flip permutation, Monte Carlo ({resamples} patterns)"
 
 
-def compare(a: dict[Hashable, float], b: dict[Hashable, float]) -> dict:
+def compare(a: dict[Hashable, float], b: dict[Hashable, float], alpha: float = 0.05) -> dict:
     """Paired comparison of a - b over their shared cells: n, mean, 95 % bootstrap interval, sign-flip p-value.
 
     The test needs two pairs at least, the interval MIN_PAIRS_FOR_INTERVAL; a difference is called significant only
-    where the interval excludes 0.
+    where the interval excludes 0 and the (exact or sampled) sign-flip p-value is below ``alpha``: the percentile
+    bootstrap of 15 pairs runs narrow, the permutation test does not.
     """
     cells, d = paired_differences(a, b)
     result = {"n": len(d), "cells": cells, "mean_difference": float(d.mean()) if len(d) else None, "ci95": None,
@@ -66,5 +67,6 @@ def compare(a: dict[Hashable, float], b: dict[Hashable, float]) -> dict:
         result["p_value"], result["test"] = sign_flip_p_value(d)
     if len(d) >= MIN_PAIRS_FOR_INTERVAL:
         low, high = bootstrap_mean_ci(d)
-        result["ci95"], result["significant"] = [low, high], low > 0 or high < 0
+        result["ci95"] = [low, high]
+        result["significant"] = (low > 0 or high < 0) and result["p_value"] < alpha
     return result

@@ -62,3 +62,11 @@ def test_the_fixed_seed_makes_the_numbers_reproducible():
     d = paired_differences(a, b)[1]
     assert bootstrap_mean_ci(d) == bootstrap_mean_ci(d)
     assert bootstrap_mean_ci(d, seed=1) != bootstrap_mean_ci(d)
+
+
+def test_a_narrow_interval_with_a_large_p_value_is_not_significant():
+    # one big gain among small ones of mixed sign: the bootstrap interval can exclude 0 while the exact test does not
+    gains = [25.0, 2.0, 2.0, -1.0, 2.0, 1.0, 1.0, -1.0, 2.0, 2.0, 1.0, -2.0]
+    result = compare(dict(enumerate(gains)), {i: 0.0 for i in range(len(gains))})
+    assert result["ci95"][0] > 0 and result["p_value"] >= 0.05
+    assert not result["significant"]
