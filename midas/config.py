@@ -188,6 +188,11 @@ class StageIIConfig:
     """Precision of the critics' matmuls in TD updates and PA-RL: "fp32", or "bf16" (bfloat16 autocast: on a CPU with
     AMX / AVX-512 BF16 the PA-RL ascent runs ~2x faster; weights, losses, TD targets and actions stay float32;
     agreement with fp32 is tested, speed in benchmarks/update_cost.py). Not a paper setting: fp32 in both presets."""
+    base_proposal_noise_std: float = 0.0
+    """Std of Gaussian noise added to pi_base^K's chunk in online episodes before the actor sees it, clipped to
+    [-1, 1]; the noisy chunk is stored as the transition's base chunk, so PA-RL's base candidate carries the
+    exploration (not in the paper or the release: 0). It makes the proposal stochastic as pi0.5's is, where
+    ``exploration_std`` perturbs the executed chunk after the actor. Evaluation uses the noiseless base chunk."""
     critic_updates_per_step: float = 30
     """Critic updates per chunked env step (PARL table: 30); a fraction spreads them (0.25: one per 4 chunks)."""
     actor_updates_per_step: float = 10

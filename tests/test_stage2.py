@@ -143,3 +143,23 @@ def test_demo_windows_switch_success_balancing_on_from_the_start(tiny_base, door
     # B_succ joins every batch once it holds replay.success_min_size (20) transitions: one demo's windows do
     assert (n_success == 13) == (len(run.replay.success) >= 20)
     assert n_success == (13 if stride == 1 else 0)
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.3])
+def test_base_proposal_noise_is_what_the_actor_sees_and_what_is_stored(tiny_base, door_unlock_demo, tmp_path, noise):
+    run = make_run(tiny_base, door_unlock_demo, tmp_path / "run",
+                   tiny_config(base_proposal_noise_std=noise, exploration_std=0.0, online_action="mean"))
+    run.run_episode(use_actor=True)
+    rows = run.replay.main.arrays()
+    new = slice(len(rows["chunk"]) - 5, None)  # the episode's 5 chunks, after the demo's windows
+    # pi_base^K's chunk from the flow noise the episode drew, without the proposal noise
+    clean = run.base.chunk(rows["state"][new], run.env.instruction, torch.from_numpy(rows["noise"][new])).numpy()
+    gap = np.abs(rows["base_chunk"][new] - (np.clip(clean, -1, 1) if noise else clean))
+    assert (gap.max() > 0.05) == (noise > 0)
+    # the actor acted on the stored (noisy) proposal: its mean chunk there is what was executed
+    with torch.no_grad():
+        acted = run.agent.actor.mean_action(torch.from_numpy(rows["embedding"][new]),
+                                            torch.from_numpy(rows["base_chunk"][new]))
+    executed = rows["chunk"][new].reshape(5, -1)
+    full = rows["steps"][new] == 10  # chunks cut short by the episode's end hold padded actions
+    np.testing.assert_allclose(executed[full], acted.numpy()[full], atol=1e-5)

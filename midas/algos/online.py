@@ -188,6 +188,8 @@ class Stage2Run:
             base_noise = torch.randn(1, *self.chunk_shape)
             embedding, base_chunk = self.base.features(obs["state"][None], obs["instruction"], base_noise)
             if use_actor:
+                if proposal_std := self.config.stage2.base_proposal_noise_std:  # a stochastic base proposal
+                    base_chunk = (base_chunk + proposal_std * torch.randn_like(base_chunk)).clamp(-1.0, 1.0)
                 state = obs["state"][None]
                 chunks, noises = self.agent.act(
                     embedding, base_chunk, base_noise,

@@ -53,6 +53,8 @@ class ResidualAgent(ResidualActorCritic):
             raise MidasError(f"stage2.precision is {config.precision!r}: expected one of {PRECISIONS}.")
         if config.online_action not in ONLINE_ACTIONS:
             raise MidasError(f"stage2.online_action is {config.online_action!r}: expected one of {ONLINE_ACTIONS}.")
+        if config.base_proposal_noise_std < 0:
+            raise MidasError(f"stage2.base_proposal_noise_std is {config.base_proposal_noise_std}: expected a std >= 0.")
         if config.exploration_std < 0:
             raise MidasError(f"stage2.exploration_std is {config.exploration_std}: expected a std >= 0.")
         if config.trust_region < 0:
