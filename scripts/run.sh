@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Quick start, main job on the embedded default: set up, evaluate the shipped generalist zero-shot on the held-out task
 # door-lock, then `midas adapt`: one scripted demonstration at full randomization, Stage I (LoRA behaviour cloning),
-# evaluation of pi_base^1, Stage II (MiDAS with the PA-RL trust region of the paper's real-world table, cpu preset) and
-# the final evaluation, 50 episodes each. About 23 minutes alone on 2 CPU cores; run it again to resume or to reprint.
+# evaluation of pi_base^1, Stage II (MiDAS with its defaults, cpu preset) and the final evaluation, 50 episodes each.
+# About 25-50 minutes on 2 CPU cores; run it again to resume or to reprint.
 # QUICK=1 stops after Stage I and its evaluation (about 2 minutes).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -20,5 +20,5 @@ if [ "${QUICK:-0}" = 1 ]; then
 elif [ -f "$out/adapt/run.json" ]; then
   "$midas" adapt --resume "$out/adapt"
 else
-  "$midas" adapt --task door-lock --demos 1 --seed 0 --reset full --out "$out/adapt" --set stage2.trust_region=0.2
+  "$midas" adapt --task door-lock --demos 1 --seed 0 --reset full --out "$out/adapt"
 fi
