@@ -135,6 +135,15 @@ def test_online_acting_is_the_mean_plus_exploration_noise_and_evaluation_has_non
     assert not torch.allclose(sampled.act(embedding, base)[0], mean)
 
 
+def test_exploration_noise_stays_inside_the_trust_region():
+    torch.manual_seed(0)
+    agent = tiny_agent(exploration_std=0.5, trust_region=0.2)
+    embedding, base = torch.randn(500, EMBED), torch.rand(500, *CHUNK) - 0.5
+    gap = (agent.act(embedding, base)[0] - base).abs()
+    assert gap[..., :-1].max() <= 0.2 + 1e-6  # arm values capped; the gripper (last value) is free
+    assert gap[..., -1].max() > 0.2
+
+
 @pytest.mark.parametrize("field,value", [("distillation_target", "worst"), ("online_action", "greedy"),
                                          ("exploration_std", -0.1)])
 def test_bad_release_option_values_are_refused(field, value):

@@ -101,8 +101,9 @@ class ResidualAgent(ResidualActorCritic):
         if deterministic:
             return super().act(embedding, base_chunk, base_noise, decode, deterministic=True)
         chunk, _ = super().act(embedding, base_chunk, base_noise, decode, deterministic=self.config.online_action == "mean")
-        if self.config.exploration_std:
-            chunk = (chunk + self.config.exploration_std * torch.randn_like(chunk)).clamp(-1.0, 1.0)
+        if self.config.exploration_std:  # the noisy chunk stays in the box, and in the trust region when it is on
+            noisy = (chunk + self.config.exploration_std * torch.randn_like(chunk)).clamp(-1.0, 1.0)
+            chunk = self.project(noisy.flatten(1)[:, None], base_chunk)[:, 0].view_as(chunk)
         return chunk, base_noise
 
     # -- updates -------------------------------------------------------------------------------------------------------
