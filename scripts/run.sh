@@ -2,7 +2,8 @@
 # Quick start, main job on the embedded default: set up, evaluate the shipped generalist zero-shot on the held-out task
 # door-lock, then `midas adapt`: one scripted demonstration at full randomization, Stage I (LoRA behaviour cloning),
 # evaluation of pi_base^1, Stage II (MiDAS with its defaults, cpu preset) and the final evaluation, 50 episodes each.
-# About 25-50 minutes on 2 CPU cores; run it again to resume or to reprint.
+# Its Stage II took 49 min on 2 CPU cores beside a second run (the same cell through midas bench); run it again to
+# resume or to reprint.
 # QUICK=1 stops after Stage I and its evaluation (about 2 minutes).
 set -euo pipefail
 cd "$(dirname "$0")/.."
