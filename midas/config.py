@@ -207,6 +207,17 @@ class StageIIConfig:
     starting at every step, as the authors' release loads demonstrations (T - C windows of stride 1); with K = 1 this
     puts ~100 transitions in B_succ instead of ~10, above ``replay.success_min_size`` (20), so success balancing is on
     from the first warmup step. 0: consecutive chunks, as executed. The text is silent."""
+    warmup_actor_target: str = "executed"
+    """What the warmup actor regresses onto: "executed", each transition's executed chunk: pi_base^K's chunk on its
+    rollouts and the demonstration's own chunk on the K demos (the authors' release: its BC warmup fits the stored
+    action, so on demonstrations the actor learns the demo's correction of the base), or "base", clip(a_base, -1, 1)
+    at every state (eq. residual_bc_warmup: "train the residual actor to reproduce this base proposal"). The two differ
+    only on the demonstrations; with a pi_base^K that the K demos did not teach well (box-close seed 2: 0 %),
+    "base" leaves the actor no way to the demo's actions (results/stage2-warmup-target/README.md)."""
+    demo_warmup_passes: int = 10
+    """Before B_warm is collected, ``demo_warmup_passes`` x (demo transitions) steps of ``warmup_updates`` critic TD
+    and actor warmup updates on the K demonstrations alone (the release's demo BC warmup, ``demo_bc_warmup_utd`` 10).
+    Not in the text: 0 skips it."""
     warmup_env_steps: int = 10_000
     """Chunked env steps of pi_base^K rollouts that fill B_warm (appendix: 10,000)."""
     warmup_steps: int = 10_000

@@ -149,3 +149,28 @@ def test_exploration_noise_stays_inside_the_trust_region():
 def test_bad_release_option_values_are_refused(field, value):
     with pytest.raises(MidasError, match=f"stage2.{field}"):
         tiny_agent(**{field: value})
+
+
+@pytest.mark.parametrize("target", ["executed", "base"])
+def test_warmup_actor_target_decides_what_the_actor_learns_on_demonstrations(target):
+    """On a demo transition the executed chunk (the demo's) differs from a_base: "executed" fits the demo's chunk,
+    "base" the base chunk."""
+    torch.manual_seed(0)
+    agent = tiny_agent(warmup_actor_target=target, learn_std=False, actor_lr=3e-3)
+    base = torch.rand(8, *CHUNK) * 1.2 - 0.6
+    demo = (base + 0.3 * torch.sign(torch.randn(8, *CHUNK))).clamp(-0.9, 0.9)
+    batch = batch_with_base(base) | {"chunk": demo}
+    for _ in range(400):
+        agent.warmup_actor_update(batch)
+    with torch.no_grad():
+        fitted = agent.actor.mean_action(batch["embedding"], base)
+    wanted, other = (demo, base) if target == "executed" else (base, demo)
+    assert (fitted - wanted.flatten(1)).abs().mean() < 0.05
+    assert (fitted - other.flatten(1)).abs().mean() > 0.2
+
+
+def test_demo_warmup_and_warmup_target_are_checked():
+    with pytest.raises(MidasError, match="warmup_actor_target"):
+        tiny_agent(warmup_actor_target="demo")
+    with pytest.raises(MidasError, match="demo_warmup_passes"):
+        tiny_agent(demo_warmup_passes=-1)

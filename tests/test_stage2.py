@@ -15,7 +15,7 @@ from midas.policies import GeneralistPolicy
 TINY = StageIIConfig(bottleneck_dim=8, hidden=(32, 32, 32), num_critics=2, candidates=4, elites=2, parl_steps=2,
                      critic_updates_per_step=1, actor_updates_per_step=1, warmup_env_steps=10, warmup_steps=4,
                      warmup_updates=1, online_env_steps=15, eval_every=10, eval_episodes=2, curve_eval_episodes=2,
-                     checkpoint_every=5, fresh_base_samples=False)
+                     checkpoint_every=5, fresh_base_samples=False, demo_warmup_passes=1)
 
 
 def tiny_config(**stage2):
@@ -35,11 +35,13 @@ def test_tiny_stage2_run_end_to_end(tiny_base, door_unlock_demo, tmp_path):
     assert result["episodes"] == 2
     rows = [json.loads(line) for line in (tmp_path / "run/metrics.jsonl").read_text().splitlines()]
     phases = [r["phase"] for r in rows]
-    assert phases[0] == "collect" and "warmup" in phases and "online" in phases and phases[-1] == "eval"
+    assert phases[0] == "demo-warmup" and phases.index("collect") < phases.index("warmup") < phases.index("online")
+    assert phases[-1] == "eval"
     assert run.counters.online_env_steps >= 15 and run.counters.warmup_step == 4
     # B holds the demo's chunk windows (one per step), the collected and the online episodes (5 chunks each at a
-    # 50-step limit)
+    # 50-step limit); the demo warmup made one pass over the windows
     demo_windows = len(episode_to_chunks(door_unlock_demo, EnvConfig(), stride=1)["state"])
+    assert run.counters.demo_warmup_step == demo_windows
     assert len(run.replay.main) == demo_windows + 5 * (run.counters.episodes)
     assert (tmp_path / "run/learning_curve.png").exists() and (tmp_path / "run/final_eval.json").exists()
     walls = [r["wall_s"] for r in rows]

@@ -27,6 +27,7 @@ class Schedule:
     critic_updates_per_step: float  # online, per chunked env step
     actor_updates_per_step: float
     actor_start_env_steps: int = 0  # online chunks before the first actor update
+    demo_warmup_passes: int = 0  # before collection: passes x (demo transitions) warmup steps on the demos alone
 
 
 class Agent:

@@ -4,7 +4,8 @@ The algorithm (``stage2.algorithm``, see ``midas.algos.agent``) sizes the phases
 updates; the loop is the same for all. Phases, each resumable from the run folder (a checkpoint is taken at episode
 ends and every so many warmup steps)::
 
-    collect   roll out pi_base^K for the schedule's collect chunks; B_warm = demos + rollouts (B and B_succ start
+    collect   (first, if the algorithm asks: a demo warmup, warmup updates on the K demonstrations alone) then
+              roll out pi_base^K for the schedule's collect chunks; B_warm = demos + rollouts (B and B_succ start
               from it)
     warmup    W offline steps, each ``warmup_updates`` critic TD updates and actor warmup updates on B_warm
     online    episodes of the agent's policy on top of pi_base^K; after each, its transitions go to B (and B_succ on
@@ -113,6 +114,7 @@ class Counters:
     env_steps: int = 0  # chunked env steps, all phases
     primitive_steps: int = 0
     episodes: int = 0
+    demo_warmup_step: int = 0
     warmup_step: int = 0
     online_env_steps: int = 0
     next_eval: int = 0
@@ -231,6 +233,8 @@ class Stage2Run:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         with (self.run_dir / "metrics.jsonl").open("a") as self.log:
             if self.counters.phase == "collect":
+                if self.counters.env_steps == 0:
+                    self._demo_warmup(plan)
                 with tqdm(total=plan.collect_env_steps, initial=min(self.counters.env_steps, plan.collect_env_steps),
                           desc="collect B_warm", unit="chunk", disable=self.quiet) as bar:
                     while self.counters.env_steps < plan.collect_env_steps:
@@ -283,6 +287,24 @@ class Stage2Run:
                 self._save()
         self.plot()
         return self.final_evaluation()
+
+    def _demo_warmup(self, plan) -> None:
+        """The release's demo BC warmup: before any rollout, ``demo_warmup_passes`` x (demo transitions) steps of
+        ``warmup_updates`` critic and actor warmup updates on B_succ, which holds the demonstrations alone then."""
+        total = plan.demo_warmup_passes * len(self.replay.success)
+        critic, actor = {}, {}
+        with tqdm(total=total, initial=self.counters.demo_warmup_step, desc="demo warmup", unit="step",
+                  disable=self.quiet or not total) as bar:
+            while self.counters.demo_warmup_step < total:
+                for _ in range(plan.warmup_updates):
+                    critic = self.agent.critic_update(self._batch("success"))
+                    actor = self.agent.warmup_actor_update(self._batch("success"))
+                self.counters.demo_warmup_step += 1
+                bar.update(1)
+                if self.counters.demo_warmup_step % 500 == 0 or self.counters.demo_warmup_step == total:
+                    self._log({"phase": "demo-warmup", "demo_warmup_step": self.counters.demo_warmup_step,
+                               **critic, **actor})
+                    self._save()
 
     def _owed(self, name: str, per_step: float) -> int:
         """Whole updates due for one chunk at ``per_step`` updates per chunk; the fraction carries over."""

@@ -30,6 +30,7 @@ from midas.rl.networks import CriticEnsemble, ResidualActor, polyak_update
 
 DISTILLATION_TARGETS = ("best", "elites")
 ONLINE_ACTIONS = ("mean", "sample")
+WARMUP_ACTOR_TARGETS = ("executed", "base")
 
 
 class ResidualAgent(ResidualActorCritic):
@@ -59,6 +60,12 @@ class ResidualAgent(ResidualActorCritic):
             raise MidasError(f"stage2.exploration_std is {config.exploration_std}: expected a std >= 0.")
         if config.trust_region < 0:
             raise MidasError(f"stage2.trust_region is {config.trust_region}: expected 0 (off) or a radius > 0.")
+        if config.warmup_actor_target not in WARMUP_ACTOR_TARGETS:
+            raise MidasError(f"stage2.warmup_actor_target is {config.warmup_actor_target!r}: expected one of"
+                             f" {WARMUP_ACTOR_TARGETS}.")
+        if config.demo_warmup_passes < 0:
+            raise MidasError(f"stage2.demo_warmup_passes is {config.demo_warmup_passes}: expected 0 (off) or a positive"
+                             " number of passes over the demonstrations.")
         if config.demo_chunk_stride < 0:
             raise MidasError(f"stage2.demo_chunk_stride is {config.demo_chunk_stride}: expected 0 (consecutive chunks)"
                              " or a stride >= 1 in primitive steps.")
@@ -67,7 +74,7 @@ class ResidualAgent(ResidualActorCritic):
         self.grad_clip = config.grad_clip
         self.schedule = Schedule(config.warmup_env_steps, config.warmup_steps, config.warmup_updates,
                                  config.critic_updates_per_step, config.actor_updates_per_step,
-                                 config.actor_start_env_steps)
+                                 config.actor_start_env_steps, config.demo_warmup_passes)
         values = chunk_shape[0] * chunk_shape[1]
         self.actor = ResidualActor(embed_dim, values, config.bottleneck_dim, config.hidden, config.use_base_action,
                                    config.actor_init_std, config.residual_scale or None)
@@ -125,8 +132,10 @@ class ResidualAgent(ResidualActorCritic):
                 "td_target": target.mean().item()}
 
     def warmup_actor_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
-        """Offline warmup: regress tanh(mu(s, a_base)) onto a_base (eq. warmup)."""
-        loss = warmup_actor_loss(self.actor, batch["embedding"], batch["base_chunk"], self.config.learn_std)
+        """Offline warmup: regress the actor's chunk at (s, a_base) onto the executed chunk (the demo's on demos) or
+        onto a_base (eq. warmup), as ``warmup_actor_target`` says."""
+        target = batch["chunk"] if self.config.warmup_actor_target == "executed" else batch["base_chunk"]
+        loss = warmup_actor_loss(self.actor, batch["embedding"], batch["base_chunk"], self.config.learn_std, target)
         self._step(self.actor_optimizer, self.actor.parameters(), loss)
         return {"warmup_actor_loss": loss.item()}
 

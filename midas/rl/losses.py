@@ -39,13 +39,14 @@ def critic_loss(critics: CriticEnsemble, embedding: torch.Tensor, chunk: torch.T
 
 
 def warmup_actor_loss(actor: ResidualActor, embedding: torch.Tensor, base_chunk: torch.Tensor,
-                      learn_std: bool = False) -> torch.Tensor:
-    """Eq. (warmup): || a - clip(a_base, -1, 1) ||^2: the actor learns to reproduce the base chunk.
+                      learn_std: bool = False, target: torch.Tensor | None = None) -> torch.Tensor:
+    """Eq. (warmup): || a - clip(target, -1, 1) ||^2, the target the base chunk unless given (the release fits the
+    executed chunk, which is the demonstration's on demos).
 
     ``a`` is the mean chunk tanh(mu(s, a_base)), or with ``learn_std`` a reparameterised sample of the actor, so that
-    the log-std head is trained too (and the spread shrinks toward the base chunk's).
+    the log-std head is trained too (and the spread shrinks toward the target's).
     """
-    target = base_chunk.flatten(1).clamp(-1.0, 1.0)
+    target = (base_chunk if target is None else target).flatten(1).clamp(-1.0, 1.0)
     return F.mse_loss(actor_chunk(actor, embedding, base_chunk, learn_std), target)
 
 
