@@ -66,7 +66,7 @@ class Method:
 # The Stage II choices where the paper's text and the authors' release differ, set to the text's reading.
 PAPER_TEXT_READING = ("stage2.critic_layer_norm=false", "stage2.parl_base_candidate=false",
                       "stage2.distillation_target=elites", "stage2.learn_std=false", "stage2.online_action=sample",
-                      "stage2.exploration_std=0")
+                      "stage2.exploration_std=0", "stage2.warmup_actor_target=base", "stage2.demo_warmup_passes=0")
 
 METHODS: dict[str, Method] = {
     "zero-shot": Method("the pretrained generalist, no demonstration", "eval", policy="generalist"),
@@ -75,8 +75,11 @@ METHODS: dict[str, Method] = {
     "midas-no-exploration": Method("option: MiDAS without exploration noise on the online chunks (the release's"
                                    " acting: the actor's mean alone)", "rl", overrides=("stage2.exploration_std=0",)),
     "midas-paper-text": Method("option: the paper's text read literally (no LayerNorm, no base candidate, all M"
-                               " elites distilled, the mean regressed, sampled online actions, no noise)", "rl",
-                               overrides=PAPER_TEXT_READING),
+                               " elites distilled, the mean regressed, sampled online actions, no noise, the warmup"
+                               " fits a_base on every state, no demo warmup)", "rl", overrides=PAPER_TEXT_READING),
+    "midas-warmup-base": Method("option: MiDAS with the text's warmup (the actor fits a_base on every state, demos"
+                                " too; no demo warmup)", "rl",
+                                overrides=("stage2.warmup_actor_target=base", "stage2.demo_warmup_passes=0")),
     "midas-no-stage1": Method("ablation: Stage II from the zero-shot generalist", "rl", policy="generalist"),
     "midas-no-success-buffer": Method("ablation: uniform replay batches (rho_succ = 0)", "rl",
                                       overrides=("replay.success_ratio=0",)),

@@ -174,3 +174,16 @@ def test_demo_warmup_and_warmup_target_are_checked():
         tiny_agent(warmup_actor_target="demo")
     with pytest.raises(MidasError, match="demo_warmup_passes"):
         tiny_agent(demo_warmup_passes=-1)
+
+
+def test_paper_text_reading_undoes_every_release_choice_of_the_paper_preset():
+    """The bench's midas-paper-text column sets each release choice back to the text's value."""
+    from midas.bench import PAPER_TEXT_READING
+    from midas.config import apply_overrides
+
+    paper = get_preset("paper").stage2
+    text = apply_overrides(get_preset("paper"), list(PAPER_TEXT_READING)).stage2
+    assert paper.warmup_actor_target == "executed" and paper.demo_warmup_passes == 10
+    assert text.warmup_actor_target == "base" and text.demo_warmup_passes == 0
+    assert not text.critic_layer_norm and not text.parl_base_candidate and not text.learn_std
+    assert text.distillation_target == "elites" and text.online_action == "sample"
