@@ -184,6 +184,13 @@ class StageIIConfig:
     the paper or the release: 0). The release explores through pi0.5's stochastic chunks; the generalist here was
     pretrained on deterministic scripted experts, so pi_base^K's chunks hardly vary (results/stage2/
     noise_sensitivity.md) and without noise the online data holds one action per state."""
+    parl_candidate_noise_std: float = 0.0
+    """Std of Gaussian noise added to each PA-RL candidate drawn from the actor, clipped to [-1, 1] (not in the paper
+    or the release: 0). The sample MSE shrinks the actor's std to its floor (0.0067) in the warmup, so its N samples
+    are one chunk and best-of-N selects nothing; in the release the stochastic pi0.5 proposal keeps some spread in
+    what the critics see. With the cpu preset's ``exploration_std`` the online chunks are the actor's mean plus noise
+    of 0.1; drawing the candidates with the same noise ranks chunks from the distribution the critics were trained
+    on."""
     precision: str = "fp32"
     """Precision of the critics' matmuls in TD updates and PA-RL: "fp32", or "bf16" (bfloat16 autocast: on a CPU with
     AMX / AVX-512 BF16 the PA-RL ascent runs ~2x faster; weights, losses, TD targets and actions stay float32;

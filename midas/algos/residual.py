@@ -56,6 +56,8 @@ class ResidualAgent(ResidualActorCritic):
             raise MidasError(f"stage2.online_action is {config.online_action!r}: expected one of {ONLINE_ACTIONS}.")
         if config.base_proposal_noise_std < 0:
             raise MidasError(f"stage2.base_proposal_noise_std is {config.base_proposal_noise_std}: expected a std >= 0.")
+        if config.parl_candidate_noise_std < 0:
+            raise MidasError(f"stage2.parl_candidate_noise_std is {config.parl_candidate_noise_std}: expected a std >= 0.")
         if config.exploration_std < 0:
             raise MidasError(f"stage2.exploration_std is {config.exploration_std}: expected a std >= 0.")
         if config.trust_region < 0:
@@ -145,8 +147,10 @@ class ResidualAgent(ResidualActorCritic):
         c = self.config
         base = batch["base_chunk"].flatten(1).clamp(-1.0, 1.0)[:, None]  # [B, 1, A']
         with torch.no_grad():
-            candidates = self.project(self.actor.sample(batch["embedding"], batch["base_chunk"], c.candidates),
-                                      batch["base_chunk"])
+            candidates = self.actor.sample(batch["embedding"], batch["base_chunk"], c.candidates)
+            if c.parl_candidate_noise_std:  # candidates spread as the online chunks are (exploration_std)
+                candidates = (candidates + c.parl_candidate_noise_std * torch.randn_like(candidates)).clamp(-1.0, 1.0)
+            candidates = self.project(candidates, batch["base_chunk"])
             if c.parl_base_candidate:
                 candidates = torch.cat([candidates, base], dim=1)
         box = self.trust_box(batch["base_chunk"]) if self.trust_radius is not None else (None, None)
