@@ -187,3 +187,24 @@ def test_paper_text_reading_undoes_every_release_choice_of_the_paper_preset():
     assert text.warmup_actor_target == "base" and text.demo_warmup_passes == 0
     assert not text.critic_layer_norm and not text.parl_base_candidate and not text.learn_std
     assert text.distillation_target == "elites" and text.online_action == "sample"
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.1])
+def test_parl_candidate_noise_spreads_the_candidates_of_a_collapsed_actor(noise, monkeypatch):
+    import midas.algos.residual as residual
+
+    seen = {}
+
+    def capture(critics, embedding, candidates, *args, **kwargs):
+        seen["candidates"] = candidates
+        return refine(critics, embedding, candidates, *args, **kwargs)
+
+    refine = residual.refine_elites
+    monkeypatch.setattr(residual, "refine_elites", capture)
+    torch.manual_seed(0)
+    agent = tiny_agent(parl_candidate_noise_std=noise, actor_init_std=1e-3, parl_base_candidate=False)
+    base = torch.rand(4, *CHUNK) * 1.2 - 0.6
+    agent.actor_update(batch_with_base(base) | {"chunk": base})
+    spread = seen["candidates"].std(dim=1).mean().item()  # across the N candidates of a state
+    assert spread < 0.01 if noise == 0 else 0.07 < spread < 0.13
+    assert seen["candidates"].abs().max() <= 1.0
