@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from midas.algos.online import Stage2Run
+from midas.algos.online import Stage2Run, check_stage2
 from midas.config import EnvConfig, ReplayConfig, StageIIConfig, get_preset
 from midas.data.replay import episode_to_chunks
 from midas.envs.resets import FixedReset
@@ -92,8 +92,12 @@ def test_extending_a_finished_run_matches_a_longer_run(tiny_base, door_unlock_de
 
 def test_base_with_another_chunk_length_is_refused(tiny_base, door_unlock_demo, tmp_path):
     config = dataclasses.replace(tiny_config(), env=EnvConfig(chunk_size=8, max_episode_steps=50))
+    with pytest.raises(MidasError, match="chunks of shape"):  # what midas rl checks before it writes a run folder
+        check_stage2(GeneralistPolicy.load(tiny_base), config)
     with pytest.raises(MidasError, match="chunks of shape"):
         make_run(tiny_base, door_unlock_demo, tmp_path / "run", config)
+    with pytest.raises(MidasError, match="stage2.distillation is 'nope'"):  # the agent's options, without a run
+        check_stage2(GeneralistPolicy.load(tiny_base), tiny_config(distillation="nope"))
 
 
 def test_base_with_another_action_size_is_refused(tiny_base, door_unlock_demo, tmp_path):

@@ -44,14 +44,19 @@ def round_train_config(config: Config) -> FlowTrainConfig:
                                peak_lr=f.peak_lr, min_lr=f.min_lr, warmup_steps=50, decay_steps=100_000)
 
 
+def check_filtered_bc(config: Config) -> None:
+    """Refuse a round schedule that cannot run (checked before a run folder is written, and by the run)."""
+    f = config.filtered_bc
+    if min(f.rounds, f.rollouts_per_round, f.steps_per_round, f.eval_every_rounds) < 1:
+        raise MidasError("filtered_bc.rounds, rollouts_per_round, steps_per_round and eval_every_rounds must be"
+                         " positive integers.")
+
+
 class FilteredBCRun:
     def __init__(self, stage1_folder: str | Path, task: str, reset: ResetDistribution, demos: list[Episode],
                  config: Config, run_dir: str | Path, seed: int, quiet: bool = False,
                  provenance: dict[str, Any] | None = None):
-        f = config.filtered_bc
-        if min(f.rounds, f.rollouts_per_round, f.steps_per_round, f.eval_every_rounds) < 1:
-            raise MidasError("filtered_bc.rounds, rollouts_per_round, steps_per_round and eval_every_rounds must be"
-                             " positive integers.")
+        check_filtered_bc(config)
         self.config, self.task, self.reset, self.seed, self.quiet = config, task, reset, seed, quiet
         self.provenance = provenance or capture()  # this invocation's: the commit and load behind what it writes
         self.stage1_folder, self.run_dir = Path(stage1_folder) / "policy", Path(run_dir)

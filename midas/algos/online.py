@@ -108,6 +108,21 @@ def with_features(transitions: dict[str, np.ndarray], base: FrozenBase, instruct
                           "mc_return": returns_to_go(transitions["reward"], transitions["discount"])}
 
 
+def check_chunk_shape(base_policy, config: Config) -> tuple[int, int]:
+    """The base policy's chunk shape [C, A], refused unless it is the environment's."""
+    shape = tuple(base_policy.noise_shape)
+    if shape != (config.env.chunk_size, 4):
+        raise MidasError(f"The base policy makes chunks of shape {shape}: expected ({config.env.chunk_size}, 4) for"
+                         " this environment.")
+    return shape
+
+
+def check_stage2(base_policy, config: Config) -> None:
+    """What a Stage2Run refuses about its base policy and its config (the agent's options), checked before a run
+    folder is written: a bad ``--set stage2.*`` is found at once, not after Stage I or the collection."""
+    make_agent(config, base_policy.embed_dim, check_chunk_shape(base_policy, config))
+
+
 @dataclass
 class Counters:
     phase: str = "collect"
@@ -133,10 +148,7 @@ class Stage2Run:
         self.provenance = provenance or capture()  # this invocation's: the commit and load behind what it writes
         self.run_dir = Path(run_dir)
         self.base = FrozenBase(base_policy)
-        self.chunk_shape = tuple(base_policy.noise_shape)
-        if self.chunk_shape != (config.env.chunk_size, 4):
-            raise MidasError(f"The base policy makes chunks of shape {self.chunk_shape}: expected"
-                             f" ({config.env.chunk_size}, 4) for this environment.")
+        self.chunk_shape = check_chunk_shape(base_policy, config)
         self.env = ChunkedMetaWorldEnv(task, reset, config.env, seed=seed)
         self.task, self.reset = self.env.task.name, reset
         torch.manual_seed(seed)

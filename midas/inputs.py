@@ -1,0 +1,87 @@
+"""Inputs checked against what they claim before a command writes anything.
+
+Demonstrations say which task they show (each episode's ``task``), a Stage I policy says which tasks it was cloned on
+(its config.json's ``tasks``), and a run folder says what it was made from (its run.json, with fingerprints of the
+demonstrations and of the base policy's weights). A command whose inputs disagree with ``--task`` or with the run
+folder it would continue is refused with one sentence before it creates a folder or a file: found late, the same
+mistake costs a Stage I training (``midas adapt`` with demonstrations of another task), or silently continues a run
+from other inputs (``midas bc`` run again with other demonstrations).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from midas.data.episodes import Episode
+from midas.errors import MidasError
+from midas.policies.loading import policy_folder, policy_meta
+
+STAGE1_TYPE = "midas-stage1"  # midas.algos.stage1.STAGE1_TYPE, without importing torch and peft for a check
+GENERALIST_TYPE = "midas-generalist"  # midas.policies.generalist.model.POLICY_TYPE
+
+
+def demos_fingerprint(episodes: Sequence[Episode]) -> str:
+    """SHA-256 of the episodes' tasks, states, actions and success flags: the same demonstrations wherever they lie."""
+    digest = hashlib.sha256()
+    for episode in episodes:
+        digest.update(episode.task.encode() + b"\0")
+        for array in (episode.states, episode.actions, episode.successes):
+            digest.update(str(array.shape).encode())
+            digest.update(array.tobytes())
+    return digest.hexdigest()
+
+
+def policy_fingerprint(path: str | Path | None) -> str:
+    """SHA-256 of a policy's weight files (a Stage I policy's adapters name their base's weights by its hash)."""
+    folder = policy_folder(path)
+    digest = hashlib.sha256()
+    for weights in sorted(folder.glob("*.safetensors")):
+        digest.update(weights.name.encode() + b"\0" + weights.read_bytes())
+    digest.update(str(policy_meta(path).get("base_sha256")).encode())
+    return digest.hexdigest()
+
+
+def check_demos(episodes: Sequence[Episode], task: str, source: str | Path, successes: bool = True) -> None:
+    """Refuse demonstrations of another task than ``task`` (and, with ``successes``, ones that do not succeed)."""
+    wrong = sorted({ep.task for ep in episodes} - {task})
+    if wrong:
+        raise MidasError(f"{str(source)!r} holds demonstrations of {wrong}: expected only {task!r} (the --task).")
+    failed = [ep.seed for ep in episodes if not ep.success]
+    if successes and failed:
+        raise MidasError(f"{str(source)!r} holds {len(failed)} unsuccessful demonstration(s) (seeds {failed}):"
+                         f" expected successful demonstrations of {task!r}.")
+
+
+def check_base(base: str | Path | None, task: str, flag: str = "--base", kind: str | None = None) -> dict[str, Any]:
+    """Refuse a Stage I policy cloned on another task than ``task``, or (``kind``) a policy of another type; return
+    the policy's config.json. The generalist is multi-task: any task goes."""
+    meta = policy_meta(base)
+    if kind is not None and meta.get("type") != kind:
+        what = {STAGE1_TYPE: "a Stage I policy (a midas bc run folder)",
+                GENERALIST_TYPE: "a generalist checkpoint (the shipped one, or midas pretrain's)"}[kind]
+        raise MidasError(f"{flag} {str(base)!r} holds a policy of type {meta.get('type')!r}: expected {what}.")
+    tasks = meta.get("tasks") if meta.get("type") == STAGE1_TYPE else None
+    if tasks is not None and task not in tasks:
+        raise MidasError(f"{flag} {str(base)!r} is a Stage I policy of {tasks} (its config.json): expected one"
+                         f" cloned on {task!r}, the --task.")
+    return meta
+
+
+def check_resumed_inputs(run_dir: str | Path, saved: dict[str, Any], given: dict[str, Any],
+                         names: dict[str, str]) -> None:
+    """Refuse to continue a run from other inputs than those its run.json recorded (``saved``); a key recorded by
+    neither side (runs from before fingerprints were kept) is not compared."""
+    changed = [names[key] for key in names if saved.get(key) is not None and given.get(key) is not None
+               and saved[key] != given[key]]
+    if changed:
+        raise MidasError(f"--resume {str(run_dir)!r}: {' and '.join(changed)} differ from those the run was started"
+                         " with: expected the same inputs to continue it (or a new run with --out).")
+
+
+def as_json(data: Any) -> Any:
+    """``data`` as it reads back from a JSON file (tuples become lists), for comparisons with a saved record."""
+    return json.loads(json.dumps(data))
