@@ -10,7 +10,9 @@ columns differ only in the method. Each step is a ``midas`` CLI call with its lo
                                        filtered-bc: midas filtered-bc run folder (the same two files)
 
 A finished step is skipped and an interrupted RL run continues with ``--resume``, so running the same bench again
-completes it. ``aggregate`` writes ``table.md`` (rows tasks and their average, columns methods, mean +- std over seeds,
+completes it. Each midas command locks its own run folder (``midas.locks``); the bench locks its results folder for
+its whole run and a (task, seed) folder while it makes the shared demos and Stage I there, waiting for another bench
+over the same runs folder that is making them. ``aggregate`` writes ``table.md`` (rows tasks and their average, columns methods, mean +- std over seeds,
 best in bold; paired comparisons of the methods; where the records came from), ``curves/TASK.png`` (success against
 env steps, mean line, std band and thin per-seed lines per method), ``results.json`` and ``runs/*.json`` (one per run:
 its final evaluation, curve, commands, minutes, resolved config, evaluation seed, source and the provenance its midas
@@ -24,7 +26,6 @@ import os
 import platform
 import subprocess
 import sys
-import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -36,6 +37,7 @@ import numpy as np
 from midas.errors import MidasError
 from midas.evaluation import EVAL_SEED_OFFSET
 from midas.io import atomic_write_json, atomic_write_text, ensure_writable_dir
+from midas.locks import run_lock
 from midas.stats import (BOOTSTRAP_RESAMPLES, EXACT_MAX_PAIRS, MIN_PAIRS_FOR_INTERVAL, PERMUTATION_RESAMPLES,
                          STATS_SEED, compare)
 
@@ -50,7 +52,9 @@ def run_midas(args: list[str], log: Path) -> None:
         done = subprocess.run([sys.executable, "-m", "midas.cli", *args], stdout=handle, stderr=subprocess.STDOUT,
                               env=env)
     if done.returncode != 0:
-        raise MidasError(f"'midas {' '.join(args)}' failed (exit {done.returncode}): see {log}.")
+        lines = [line for line in log.read_text().splitlines() if line.strip()]
+        why = f": {lines[-1]}" if lines and lines[-1].startswith("midas ") else ""  # a MidasError's one line
+        raise MidasError(f"'midas {' '.join(args)}' failed (exit {done.returncode}{why}); see {log}.")
 
 
 @dataclass(frozen=True)
@@ -140,8 +144,6 @@ def validate(config: BenchConfig) -> BenchConfig:
 class Bench:
     def __init__(self, config: BenchConfig, quiet: bool = False):
         self.config, self.quiet = validate(config), quiet
-        self._locks: dict[tuple[str, int], threading.Lock] = {}
-        self._locks_guard = threading.Lock()
 
     # -- one run -------------------------------------------------------------------------------------------------------
     def _midas(self, args: list[str], log: Path) -> list[str]:
@@ -151,19 +153,16 @@ class Bench:
     def folder(self, task: str, seed: int) -> Path:
         return self.config.runs / task / f"s{seed}"
 
-    def _lock(self, task: str, seed: int) -> threading.Lock:
-        with self._locks_guard:
-            return self._locks.setdefault((task, seed), threading.Lock())
-
     def _prerequisites(self, task: str, seed: int) -> list[list[str]]:
-        """The demos and pi_base^K of (task, seed), made once and shared by every method."""
+        """The demos and pi_base^K of (task, seed), made once and shared by every method: the (task, seed) folder's
+        lock is waited for, so that a second worker, or a second bench over the same runs folder, finds them made."""
         c, folder = self.config, self.folder(task, seed)
         demos = ["demos", "--task", task, "--num", str(c.num_demos), "--seed", str(seed), "--reset", c.reset,
                  "--out", str(folder / "demos"), "--overwrite", "--quiet"]
         stage1 = ["bc", "--task", task, "--demos", str(folder / "demos"), "--out", str(folder / "stage1"),
                   "--seed", str(seed), "--preset", c.preset, "--quiet"] + (["--base", c.base] if c.base else [])
         stage1 += [item for s in c.overrides for item in ("--set", s)]
-        with self._lock(task, seed):
+        with run_lock(folder, "bench", wait=True):
             if not (folder / "demos" / "meta" / "info.json").exists():
                 self._midas(demos, folder / "demos.log")
             if not (folder / "stage1" / "policy" / "config.json").exists():

@@ -119,7 +119,7 @@ def _override(config, **values):
 def cmd_pretrain(args: argparse.Namespace) -> int:
     from midas.config import get_preset
     from midas.envs.tasks import resolve_tasks
-    from midas.io import ensure_writable_dir
+    from midas.locks import run_lock
     from midas.policies.generalist.model import GeneralistConfig
     from midas.policies.generalist.pretrain import HELD_OUT, pretrain
 
@@ -132,44 +132,107 @@ def cmd_pretrain(args: argparse.Namespace) -> int:
     config = _override(preset, demos_per_task=args.demos_per_task, eval_episodes=args.eval_episodes, train=train)
     if config.demos_per_task <= 0 or config.eval_episodes <= 0:
         raise MidasError("--demos-per-task and --eval-episodes must be positive: expected integers >= 1.")
-    ensure_writable_dir(Path(args.out))
     command = "midas " + " ".join(sys.argv[1:]) if args.command_line is None else args.command_line
-    report = pretrain(args.out, tasks, config, GeneralistConfig(), seed=args.seed, zero_shot_tasks=zero_shot,
-                      command=command, quiet=args.quiet)
+    with run_lock(Path(args.out), "pretrain"):
+        report = pretrain(args.out, tasks, config, GeneralistConfig(), seed=args.seed, zero_shot_tasks=zero_shot,
+                          command=command, quiet=args.quiet)
     print(Path(args.out, "report.md").read_text())
     print(f"policy: {Path(args.out, 'policy')}  ({report['checkpoint_bytes'] / 1e6:.1f} MB)")
     return 0
 
 
 # -- midas bc -----------------------------------------------------------------------------------------------------------
+def _bc_differences(out: Path, record: dict) -> list[str]:
+    """What differs between the inputs a midas bc folder was made from and ``record`` (this command's); refuses a
+    folder of another command. A folder from before bc kept run.json is compared with its policy's config.json."""
+    from midas.inputs import STAGE1_TYPE
+
+    def differ(name: str, saved, given) -> list[str]:
+        return [] if saved == given else [f"{name} ({saved!r} there, {given!r} given)"]
+
+    path = out / "run.json"
+    if path.exists():
+        saved = json.loads(path.read_text())
+        if saved.get("run") != "bc":
+            raise MidasError(f"Run folder {str(out)!r} holds a run of another midas command (its run.json): expected"
+                             " a new --out, or a midas bc folder to continue.")
+    elif (out / "policy" / "config.json").exists():
+        meta = json.loads((out / "policy" / "config.json").read_text())
+        if meta.get("type") != STAGE1_TYPE:
+            return [] if record["from_scratch"] else ["--from-scratch (a from-scratch policy there)"]
+        saved = {"task": (meta.get("tasks") or [None])[0], "num_demos": meta.get("demonstrations"),
+                 "demo_seeds": meta.get("demo_seeds"), "seed": meta.get("seed"), "stage1": meta.get("stage1"),
+                 "from_scratch": False}
+    else:
+        return []  # a new folder, or one interrupted before bc kept run.json: nothing to compare with
+    found = differ("--task", saved.get("task"), record["task"])
+    if saved.get("num_demos") != record["num_demos"]:
+        found.append(f"demonstrations (K = {saved.get('num_demos')} there, {record['num_demos']} given)")
+    elif saved.get("demos_sha256", record["demos_sha256"]) != record["demos_sha256"] or (
+            saved.get("demo_seeds", record["demo_seeds"]) != record["demo_seeds"]):
+        found.append(f"demonstrations (other episodes than the K = {record['num_demos']} there)")
+    found += differ("--seed", saved.get("seed"), record["seed"])
+    found += differ("--from-scratch", saved.get("from_scratch"), record["from_scratch"])
+    if saved.get("base_sha256", record["base_sha256"]) != record["base_sha256"]:
+        found.append("--base (other weights)")
+    if _settings_differ(saved.get("stage1"), record["stage1"]):
+        found.append("training settings (--preset, --steps, --lr or --set)")
+    return found
+
+
+def _settings_differ(saved, given) -> bool:
+    """Whether saved settings differ from the given ones; a field the saved ones lack (added to midas since) is not
+    a difference."""
+    if isinstance(saved, dict) and isinstance(given, dict):
+        return any(_settings_differ(saved[key], given[key]) for key in saved.keys() & given.keys())
+    return saved is not None and saved != given
+
+
+def _check_bc_folder(out: Path, record: dict) -> None:
+    found = _bc_differences(out, record)
+    if found:
+        raise MidasError(f"Run folder {str(out)!r} holds Stage I of other inputs: {'; '.join(found)}: expected a new"
+                         " --out, or the same inputs to continue it.")
+
+
 def cmd_bc(args: argparse.Namespace) -> int:
     import dataclasses
 
     from midas.algos.stage1 import train_from_scratch, train_stage1
     from midas.data.episodes import read_episodes
     from midas.envs.tasks import get_task
-    from midas.io import ensure_writable_dir
+    from midas.inputs import GENERALIST_TYPE, as_json, check_base, check_demos, demos_fingerprint, policy_fingerprint
+    from midas.io import atomic_write_json
+    from midas.locks import run_lock
 
     task = get_task(args.task)
     episodes = read_episodes(args.demos)
-    wrong = sorted({ep.task for ep in episodes} - {task.name})
-    if wrong:
-        raise MidasError(f"{args.demos!r} holds demonstrations of {wrong}: expected only {task.name!r}.")
+    check_demos(episodes, task.name, args.demos, successes=False)
     if args.num_demos is not None:
         if not 1 <= args.num_demos <= len(episodes):
             raise MidasError(f"--num-demos is {args.num_demos}: expected 1 to {len(episodes)} (the demos in {args.demos!r}).")
         episodes = episodes[:args.num_demos]
     stage1 = _config(args.preset, args.set).stage1
     stage1 = dataclasses.replace(stage1, train=_override(stage1.train, steps=args.steps, peak_lr=args.lr))
+    if not args.from_scratch:
+        check_base(args.base, task.name, kind=GENERALIST_TYPE)
     out = Path(args.out)
-    ensure_writable_dir(out)
-    if args.from_scratch:
-        train_from_scratch(episodes, stage1, out, args.seed, quiet=args.quiet)  # a generalist folder: no provenance
-        print(f"From-scratch policy (K = {len(episodes)}) written to {out / 'policy'}")
-    else:
-        train_stage1(Path(args.base) if args.base else None, episodes, stage1, out, args.seed, quiet=args.quiet,
-                     provenance=args.provenance)
-        print(f"Stage I policy (pi_base^K, K = {len(episodes)}) written to {out / 'policy'}")
+    record = as_json({"run": "bc", "task": task.name, "demos": args.demos, "num_demos": len(episodes),
+                      "demo_seeds": [ep.seed for ep in episodes], "demos_sha256": demos_fingerprint(episodes),
+                      "base": args.base, "base_sha256": None if args.from_scratch else policy_fingerprint(args.base),
+                      "from_scratch": args.from_scratch, "seed": args.seed, "preset": args.preset, "set": args.set,
+                      "steps": args.steps, "lr": args.lr, "stage1": dataclasses.asdict(stage1)})
+    _check_bc_folder(out, record)  # before the lock: a folder of other inputs is refused without touching it
+    with run_lock(out, "bc"):
+        _check_bc_folder(out, record)  # again under the lock: what another command may have written meanwhile
+        atomic_write_json(out / "run.json", record)
+        if args.from_scratch:
+            train_from_scratch(episodes, stage1, out, args.seed, quiet=args.quiet)  # a generalist folder: no provenance
+            print(f"From-scratch policy (K = {len(episodes)}) written to {out / 'policy'}")
+        else:
+            train_stage1(Path(args.base) if args.base else None, episodes, stage1, out, args.seed, quiet=args.quiet,
+                         provenance=args.provenance)
+            print(f"Stage I policy (pi_base^K, K = {len(episodes)}) written to {out / 'policy'}")
     return 0
 
 
@@ -180,63 +243,81 @@ def _config(preset: str, overrides: list[str] | None):
     return apply_overrides(get_preset(preset), overrides or [])
 
 
-def _stage2(run_dir: Path, base: str | None, task: str, demos_path: str, reset_spec: str, config, seed: int,
-            quiet: bool, provenance: dict) -> dict:
+def _stage2(run_dir: Path, policy, task: str, episodes, reset_spec: str, config, seed: int, quiet: bool,
+            provenance: dict) -> dict:
     from midas.algos.online import Stage2Run
-    from midas.data.episodes import read_episodes
     from midas.envs.resets import parse_reset
-    from midas.policies.loading import load_policy
 
-    policy = load_policy(base)
-    run = Stage2Run(policy, task, parse_reset(reset_spec, task), read_episodes(demos_path), config, run_dir, seed,
-                    quiet=quiet, provenance=provenance)
+    run = Stage2Run(policy, task, parse_reset(reset_spec, task), episodes, config, run_dir, seed, quiet=quiet,
+                    provenance=provenance)
     return run.train()
 
 
-def _resume_args(args: argparse.Namespace, command: str) -> None:
-    """Fill the arguments of an interrupted run from its run.json; refuse a folder that holds no run."""
-    from midas.io import atomic_write_json
+RUN_KEYS = ("task", "base", "demos", "reset", "preset", "seed", "set")  # run.json: what a resume is given back
+INPUT_NAMES = {"demos_sha256": "the demonstrations in --demos", "base_sha256": "the weights of --base"}
 
+
+def _check_new_folder(out: Path) -> None:
+    from midas.locks import contents
+
+    if contents(out):
+        raise MidasError(f"Run folder {str(out)!r} already exists: expected a new path, or --resume {str(out)!r}.")
+
+
+def _resume_args(args: argparse.Namespace, command: str) -> None:
+    """Fill the arguments of an interrupted run from its run.json, or check a new run's; writes nothing (the run.json
+    of a new run is written under the folder's lock, by ``_start_run``)."""
     if args.resume:
         path = Path(args.resume) / "run.json"
         if not path.exists():
             raise MidasError(f"No run to resume in {args.resume!r} (no run.json): expected a folder of midas {command}.")
         saved = json.loads(path.read_text())
+        if saved.get("run", command) != command:  # run.json from before "run" was kept: rl, adapt or filtered-bc
+            raise MidasError(f"{args.resume!r} is a run folder of midas {saved['run']}: expected one of midas"
+                             f" {command}.")
         for key in ("task", "base", "set"):  # None unless given; the run's own values come from run.json
             given = getattr(args, key, None)
             if given is not None and given != saved.get(key):
                 raise MidasError(f"--{key} cannot change a resumed run ({args.resume!r} was started with"
                                  f" {saved.get(key)!r}): expected --resume RUN_DIR alone"
                                  f"{' or with --online-env-steps N' if command == 'rl' else ''}.")
-        for key, value in saved.items():
-            setattr(args, key, value)
+        for key in RUN_KEYS:
+            if key in saved:
+                setattr(args, key, saved[key])
         args.out = args.resume
         return
     missing = [name for name in ("task", "out") if getattr(args, name) is None]
     if missing:
         raise MidasError(f"--{missing[0]} is required (or --resume RUN_DIR).")
-    out = Path(args.out)
-    if out.exists() and any(out.iterdir()):
-        raise MidasError(f"Run folder {str(out)!r} already exists: expected a new path, or --resume {str(out)!r}.")
+    _check_new_folder(Path(args.out))
     from midas.envs.resets import parse_reset
     from midas.envs.tasks import get_task
-    from midas.io import ensure_writable_dir
 
     args.task = get_task(args.task).name
     _config(args.preset, args.set)  # bad presets, overrides and resets fail before anything is written
     parse_reset(args.reset, args.task)
-    ensure_writable_dir(out)
-    keys = ["task", "base", "demos", "reset", "preset", "seed", "set"]
-    atomic_write_json(out / "run.json", {k: getattr(args, k) for k in keys if hasattr(args, k)})
+
+
+def _start_run(args: argparse.Namespace, command: str, inputs: dict) -> None:
+    """Under the run folder's lock: a new run's folder must still hold nothing, and its run.json (the arguments and
+    the fingerprints of the inputs) is written now; a resumed run's inputs must be those it was started with."""
+    from midas.inputs import check_resumed_inputs
+    from midas.io import atomic_write_json
+
+    out = Path(args.out)
+    if args.resume:
+        saved = json.loads((out / "run.json").read_text())
+        check_resumed_inputs(out, saved.get("inputs", {}), inputs, INPUT_NAMES)
+        return
+    _check_new_folder(out)
+    atomic_write_json(out / "run.json", {"run": command, **{k: getattr(args, k) for k in RUN_KEYS if hasattr(args, k)},
+                                         "inputs": inputs})
 
 
 def _extend_run(args: argparse.Namespace) -> None:
     """Record a new online budget for a resumed run in its run.json, so that later resumes keep it."""
     from midas.io import atomic_write_json
 
-    if not args.resume:
-        raise MidasError("--online-env-steps continues an existing run: expected --resume RUN_DIR (for a new run use"
-                         " --set stage2.online_env_steps=N).")
     state = Path(args.resume) / "state" / "state.json"
     try:
         done = json.loads(state.read_text())["counters"]["online_env_steps"] if state.exists() else 0
@@ -251,14 +332,39 @@ def _extend_run(args: argparse.Namespace) -> None:
     atomic_write_json(Path(args.resume) / "run.json", saved | {"set": args.set})
 
 
+def _read_demos(args: argparse.Namespace):
+    """The demonstrations of ``--demos``, refused unless they are successes of ``--task``."""
+    from midas.data.episodes import read_episodes
+    from midas.inputs import check_demos
+
+    episodes = read_episodes(args.demos)
+    check_demos(episodes, args.task, args.demos)
+    return episodes
+
+
 def cmd_rl(args: argparse.Namespace) -> int:
+    from midas.algos.online import check_stage2
+    from midas.inputs import check_base, demos_fingerprint, policy_fingerprint
+    from midas.locks import run_lock
+    from midas.policies.loading import load_policy
+
     if not args.resume and not args.demos:
         raise MidasError("--demos is required: expected the dataset of the K demonstrations (from midas demos).")
+    if args.online_env_steps is not None and not args.resume:
+        raise MidasError("--online-env-steps continues an existing run: expected --resume RUN_DIR (for a new run use"
+                         " --set stage2.online_env_steps=N).")
     _resume_args(args, "rl")
-    if args.online_env_steps is not None:
-        _extend_run(args)
-    result = _stage2(Path(args.out), args.base, args.task, args.demos, args.reset, _config(args.preset, args.set),
-                     args.seed, args.quiet, args.provenance)
+    episodes = _read_demos(args)
+    check_base(args.base, args.task)
+    policy = load_policy(args.base)
+    check_stage2(policy, _config(args.preset, args.set))
+    inputs = {"demos_sha256": demos_fingerprint(episodes), "base_sha256": policy_fingerprint(args.base)}
+    with run_lock(Path(args.out), "rl"):
+        _start_run(args, "rl", inputs)
+        if args.online_env_steps is not None:
+            _extend_run(args)
+        result = _stage2(Path(args.out), policy, args.task, episodes, args.reset, _config(args.preset, args.set),
+                         args.seed, args.quiet, args.provenance)
     print(f"{args.task}: Stage II success {100 * result['success_rate']:.1f} % over {result['episodes']} episodes"
           f" (95 % CI {100 * result['ci95'][0]:.1f}-{100 * result['ci95'][1]:.1f}); run folder {args.out}")
     return 0
@@ -266,13 +372,18 @@ def cmd_rl(args: argparse.Namespace) -> int:
 
 def cmd_adapt(args: argparse.Namespace) -> int:
     """Demos (collected or given), Stage I, evaluation of pi_base^K, Stage II, final evaluation: one run folder."""
+    import contextlib
+
+    from midas.algos.online import check_stage2
     from midas.algos.stage1 import train_stage1
     from midas.data.episodes import read_episodes, write_episodes
     from midas.envs.experts import collect_demonstrations
     from midas.envs.metaworld_env import ChunkedMetaWorldEnv
     from midas.envs.resets import parse_reset
     from midas.evaluation import EVAL_SEED_OFFSET, evaluate
+    from midas.inputs import GENERALIST_TYPE, check_base, demos_fingerprint, policy_fingerprint
     from midas.io import atomic_write_json
+    from midas.locks import run_lock
     from midas.policies.loading import load_policy
     from midas.provenance import finish
 
@@ -280,50 +391,71 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     out = Path(args.out)
     config = _config(args.preset, args.set)
     reset = parse_reset(args.reset, args.task)
-    demos = out / "demos"
-    if str(args.demos).isdigit():
-        if not (demos / "meta" / "info.json").exists():
-            env = ChunkedMetaWorldEnv(args.task, reset, config.env, seed=args.seed)
-            collected = collect_demonstrations(env, int(args.demos), args.seed)
-            env.close()
-            write_episodes(demos, collected.episodes, overwrite=True,
-                           extra_info={"collection": {"task": args.task, "num": int(args.demos), "seed": args.seed,
-                                                      "reset": args.reset, "attempts": collected.attempts}})
-    else:
-        demos = Path(args.demos)
-    episodes = read_episodes(demos)
-    if not (out / "stage1" / "policy" / "config.json").exists():
-        train_stage1(Path(args.base) if args.base else None, episodes, config.stage1, out / "stage1", args.seed,
-                     quiet=args.quiet, provenance=args.provenance)
-    bc_eval = out / "stage1" / "eval.json"
-    if not bc_eval.exists():
-        result = evaluate(load_policy(out / "stage1"), args.task, config.stage2.eval_episodes, reset,
-                          seed=EVAL_SEED_OFFSET + args.seed, env_config=config.env, quiet=args.quiet)
-        atomic_write_json(bc_eval, result.to_dict() | {"provenance": finish(args.provenance)})
-    bc = json.loads(bc_eval.read_text())
-    rl = _stage2(out / "stage2", str(out / "stage1"), args.task, str(demos), args.reset, config, args.seed, args.quiet,
-                 args.provenance)
-    summary = {"task": args.task, "demos": len(episodes), "reset": args.reset, "preset": args.preset, "seed": args.seed,
-               "bc_success_rate": bc["success_rate"], "midas_success_rate": rl["success_rate"],
-               "episodes": rl["episodes"]}  # no provenance: a resume rewrites this; stage1/ and stage2/ keep theirs
-    atomic_write_json(out / "summary.json", summary)
+    collect = str(args.demos).isdigit()
+    if collect and int(args.demos) < 1:
+        raise MidasError(f"--demos is {args.demos}: expected K >= 1 demonstrations to collect, or a dataset folder.")
+    given = None if collect else _read_demos(args)  # demonstrations of another task fail here, not after Stage I
+    check_base(args.base, args.task, kind=GENERALIST_TYPE)
+    check_stage2(load_policy(args.base), config)  # Stage I keeps the generalist's embedding and chunk shape
+    inputs = {"demos_sha256": None if collect else demos_fingerprint(given), "base_sha256": policy_fingerprint(args.base)}
+    with contextlib.ExitStack() as locks:
+        locks.enter_context(run_lock(out, "adapt"))
+        _start_run(args, "adapt", inputs)
+        locks.enter_context(run_lock(out / "stage1", "adapt"))  # a Stage I run folder: midas bc could target it
+        locks.enter_context(run_lock(out / "stage2", "adapt"))
+        demos = out / "demos"
+        if collect:
+            if not (demos / "meta" / "info.json").exists():
+                env = ChunkedMetaWorldEnv(args.task, reset, config.env, seed=args.seed)
+                collected = collect_demonstrations(env, int(args.demos), args.seed)
+                env.close()
+                write_episodes(demos, collected.episodes, overwrite=True,
+                               extra_info={"collection": {"task": args.task, "num": int(args.demos), "seed": args.seed,
+                                                          "reset": args.reset, "attempts": collected.attempts}})
+            episodes = read_episodes(demos)
+        else:
+            demos, episodes = Path(args.demos), given
+        if not (out / "stage1" / "policy" / "config.json").exists():
+            train_stage1(Path(args.base) if args.base else None, episodes, config.stage1, out / "stage1", args.seed,
+                         quiet=args.quiet, provenance=args.provenance)
+        bc_eval = out / "stage1" / "eval.json"
+        if not bc_eval.exists():
+            result = evaluate(load_policy(out / "stage1"), args.task, config.stage2.eval_episodes, reset,
+                              seed=EVAL_SEED_OFFSET + args.seed, env_config=config.env, quiet=args.quiet)
+            atomic_write_json(bc_eval, result.to_dict() | {"provenance": finish(args.provenance)})
+        bc = json.loads(bc_eval.read_text())
+        rl = _stage2(out / "stage2", load_policy(out / "stage1"), args.task, episodes, args.reset, config, args.seed,
+                     args.quiet, args.provenance)
+        summary = {"task": args.task, "demos": len(episodes), "reset": args.reset, "preset": args.preset,
+                   "seed": args.seed, "bc_success_rate": bc["success_rate"], "midas_success_rate": rl["success_rate"],
+                   "episodes": rl["episodes"]}  # no provenance: a resume rewrites this; stage1/ and stage2/ keep theirs
+        atomic_write_json(out / "summary.json", summary)
     print(f"{args.task}, K = {len(episodes)}: BC (Stage I) {100 * bc['success_rate']:.1f} % ->"
           f" MiDAS (Stage II) {100 * rl['success_rate']:.1f} % over {rl['episodes']} episodes; run folder {out}")
     return 0
 
 
 def cmd_filtered_bc(args: argparse.Namespace) -> int:
-    from midas.algos.filtered_bc import FilteredBCRun
-    from midas.data.episodes import read_episodes
+    from midas.algos.filtered_bc import FilteredBCRun, check_filtered_bc
     from midas.envs.resets import parse_reset
+    from midas.inputs import STAGE1_TYPE, check_base, demos_fingerprint, policy_fingerprint
+    from midas.locks import run_lock
+    from midas.policies.loading import load_policy
 
     if not args.resume and (not args.demos or not args.base):
         raise MidasError("--base and --demos are required: expected pi_base^K (a midas bc folder) and its demos.")
     _resume_args(args, "filtered-bc")
-    run = FilteredBCRun(args.base, args.task, parse_reset(args.reset, args.task), read_episodes(args.demos),
-                        _config(args.preset, args.set), Path(args.out), args.seed, quiet=args.quiet,
-                        provenance=args.provenance)
-    result = run.train()
+    episodes = _read_demos(args)
+    check_base(args.base, args.task, kind=STAGE1_TYPE)
+    load_policy(args.base)  # its base checkpoint and adapters load, before anything is written
+    config = _config(args.preset, args.set)
+    check_filtered_bc(config)
+    inputs = {"demos_sha256": demos_fingerprint(episodes), "base_sha256": policy_fingerprint(args.base)}
+    with run_lock(Path(args.out), "filtered-bc"):
+        _start_run(args, "filtered-bc", inputs)
+        run = FilteredBCRun(args.base, args.task, parse_reset(args.reset, args.task), episodes, config, Path(args.out),
+                            args.seed, quiet=args.quiet, provenance=args.provenance)
+        result = run.train()
     print(f"{args.task}: Filtered BC success {100 * result['success_rate']:.1f} % over {result['episodes']} episodes"
           f" (95 % CI {100 * result['ci95'][0]:.1f}-{100 * result['ci95'][1]:.1f}); run folder {args.out}")
     return 0
@@ -340,6 +472,7 @@ def _seeds(text: str) -> list[int]:
 
 def cmd_bench(args: argparse.Namespace) -> int:
     from midas.bench import Bench, BenchConfig
+    from midas.locks import run_lock
 
     out = Path(args.out)
     config = BenchConfig(tasks=[args.tasks], methods=[m for m in args.methods.split(",") if m], seeds=_seeds(args.seeds),
@@ -353,10 +486,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if merge and not args.report_only:
         raise MidasError("--merge only fills the table of --report-only: expected --report-only with it.")
     bench = Bench(config, quiet=args.quiet)
-    if args.report_only:
-        bench.aggregate(bench.finished(merge))
-    else:
-        bench.run()
+    # the results folder is this bench's alone; run folders are locked by their own midas commands, and the shared
+    # demos and Stage I of a (task, seed) by Bench._prerequisites, so benches over one --runs can run side by side
+    with run_lock(out, "bench"):
+        if args.report_only:
+            bench.aggregate(bench.finished(merge))
+        else:
+            bench.run()
     print((out / "table.md").read_text())
     print(f"table, curves and per-run JSON in {out}; run folders in {config.runs}")
     return 0
@@ -364,20 +500,25 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 # -- midas eval ---------------------------------------------------------------------------------------------------------
 def cmd_eval(args: argparse.Namespace) -> int:
+    import contextlib
+
     from midas.config import EnvConfig
     from midas.evaluation import evaluate
     from midas.io import atomic_write_json
+    from midas.locks import is_run_folder, run_lock
     from midas.policies.loading import load_policy
     from midas.provenance import finish
 
     policy = load_policy(args.policy)
     env_config = EnvConfig(chunk_size=policy.chunk_size, max_episode_steps=args.max_steps)
-    result = evaluate(policy, args.task, args.episodes, args.reset, args.seed, env_config,
-                      instruction=args.instruction, num_envs=args.num_envs, quiet=args.quiet)
-    data = result.to_dict() | {"policy": args.policy or "default", "max_steps": args.max_steps,
-                               "num_envs": args.num_envs, "provenance": finish(args.provenance)}
-    if args.json:
-        atomic_write_json(Path(args.json), data)
+    into_run = args.json is not None and is_run_folder(Path(args.json).parent)
+    with run_lock(Path(args.json).parent, "eval") if into_run else contextlib.nullcontext():
+        result = evaluate(policy, args.task, args.episodes, args.reset, args.seed, env_config,
+                          instruction=args.instruction, num_envs=args.num_envs, quiet=args.quiet)
+        data = result.to_dict() | {"policy": args.policy or "default", "max_steps": args.max_steps,
+                                   "num_envs": args.num_envs, "provenance": finish(args.provenance)}
+        if args.json:
+            atomic_write_json(Path(args.json), data)
     lo, hi = result.ci95
     print(f"{result.task}: success {100 * result.success_rate:.1f} % ({sum(result.successes)}/{result.episodes},"
           f" 95 % CI {100 * lo:.1f}-{100 * hi:.1f}), mean length {result.mean_length:.1f} steps, {result.seconds:.0f} s")

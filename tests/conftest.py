@@ -30,3 +30,36 @@ def tiny_base(tmp_path_factory):
     folder = tmp_path_factory.mktemp("base") / "policy"
     policy.save(folder)
     return folder
+
+
+def relabel(episode, task: str, shift: float = 0.0):
+    """``episode`` claiming to show ``task`` (its states shifted by ``shift``: other demonstrations), for the checks
+    of what inputs claim; nothing trains on it."""
+    import dataclasses
+
+    from midas.envs.tasks import TASKS
+
+    return dataclasses.replace(episode, task=task, instruction=TASKS[task].instruction, states=episode.states + shift)
+
+
+@pytest.fixture(scope="session")
+def door_unlock_demos(door_unlock_demo, tmp_path_factory):
+    """A dataset folder holding the one door-unlock demonstration."""
+    from midas.data.episodes import write_episodes
+
+    folder = tmp_path_factory.mktemp("demos") / "door-unlock"
+    write_episodes(folder, [door_unlock_demo])
+    return folder
+
+
+@pytest.fixture(scope="session")
+def tiny_stage1(tiny_base, door_unlock_demo, tmp_path_factory):
+    """A Stage I run folder of door-unlock (2 steps on the tiny base): its config.json records tasks ['door-unlock']."""
+    from midas.algos.stage1 import train_stage1
+    from midas.config import FlowTrainConfig, StageIConfig
+
+    folder = tmp_path_factory.mktemp("stage1") / "bc"
+    config = StageIConfig(lora_rank=4, lora_alpha=4, train=FlowTrainConfig(steps=2, batch_size=4, warmup_steps=1,
+                                                                           decay_steps=2))
+    train_stage1(tiny_base, [door_unlock_demo], config, folder, seed=0, quiet=True)
+    return folder

@@ -1,9 +1,12 @@
 import json
+import os
+import shutil
 
 import pytest
 
 from midas.bench import paired_comparisons, paired_lines, table_lines
 from midas.cli import main
+from midas.locks import LOCK_FILE, run_lock
 from tests.test_cli import TINY_ADAPT
 
 
@@ -44,6 +47,22 @@ def test_bench_runs_the_grid_and_resumes_without_redoing_finished_runs(tmp_path,
     assert "## Paired comparisons" in table and "| midas − bc | 1 |" in table  # one pair: no interval
     assert f"| 3 | {runs} |" in table and "3 at " in table
     assert table.startswith("`midas bench --tasks door-unlock --methods zero-shot,bc,midas --seeds 0, ")
+    # the bench locked its results folder and each (task, seed) folder, its midas children their run folders: all
+    # released, and no lock file left behind
+    assert not list(tmp_path.rglob(LOCK_FILE))
+
+
+def test_a_run_folder_in_use_fails_the_bench_with_the_childs_sentence(tmp_path, tiny_base, tiny_stage1,
+                                                                      door_unlock_demos, capsys):
+    out, runs = tmp_path / "results", tmp_path / "runs"
+    cell = runs / "door-unlock" / "s0"
+    shutil.copytree(door_unlock_demos, cell / "demos")  # the shared demos and Stage I, as an earlier bench made them
+    shutil.copytree(tiny_stage1, cell / "stage1")
+    with run_lock(cell / "midas", "test"):  # another bench's midas rl on this cell
+        assert main(bench_argv(out, runs, tiny_base, "midas")) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "failed (exit 2: midas rl: error: Run folder " in err
+    assert f"is in use by midas test (PID {os.getpid()}, started " in err
 
 
 @pytest.mark.parametrize("args, message", [

@@ -131,6 +131,7 @@ def test_rl_online_env_steps_extends_a_finished_run(tmp_path, tiny_base, capsys)
     assert main(["rl", "--online-env-steps", "5", "--task", "door-unlock", "--demos", str(demos),
                  "--out", str(tmp_path / "new")]) == 2
     assert "expected --resume RUN_DIR" in capsys.readouterr().err
+    assert not (tmp_path / "new").exists()  # refused before its run.json was written
     assert main(["rl", "--resume", str(out), "--online-env-steps", "5", "--quiet"]) == 2
     assert "already has 5 online chunks" in capsys.readouterr().err
     assert main(["rl", "--resume", str(out), "--set", "stage2.tau=0.01", "--quiet"]) == 2
