@@ -198,7 +198,6 @@ def _check_bc_folder(out: Path, record: dict) -> None:
 def cmd_bc(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from midas.algos.stage1 import train_from_scratch, train_stage1
     from midas.data.episodes import read_episodes
     from midas.envs.tasks import get_task
     from midas.inputs import GENERALIST_TYPE, as_json, check_base, check_demos, demos_fingerprint, policy_fingerprint
@@ -223,6 +222,8 @@ def cmd_bc(args: argparse.Namespace) -> int:
                       "from_scratch": args.from_scratch, "seed": args.seed, "preset": args.preset, "set": args.set,
                       "steps": args.steps, "lr": args.lr, "stage1": dataclasses.asdict(stage1)})
     _check_bc_folder(out, record)  # before the lock: a folder of other inputs is refused without touching it
+    from midas.algos.stage1 import train_from_scratch, train_stage1  # peft: seconds to import, after the checks
+
     with run_lock(out, "bc"):
         _check_bc_folder(out, record)  # again under the lock: what another command may have written meanwhile
         atomic_write_json(out / "run.json", record)
@@ -375,7 +376,6 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     import contextlib
 
     from midas.algos.online import check_stage2
-    from midas.algos.stage1 import train_stage1
     from midas.data.episodes import read_episodes, write_episodes
     from midas.envs.experts import collect_demonstrations
     from midas.envs.metaworld_env import ChunkedMetaWorldEnv
@@ -398,6 +398,8 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     check_base(args.base, args.task, kind=GENERALIST_TYPE)
     check_stage2(load_policy(args.base), config)  # Stage I keeps the generalist's embedding and chunk shape
     inputs = {"demos_sha256": None if collect else demos_fingerprint(given), "base_sha256": policy_fingerprint(args.base)}
+    from midas.algos.stage1 import train_stage1  # peft: seconds to import, after the checks
+
     with contextlib.ExitStack() as locks:
         locks.enter_context(run_lock(out, "adapt"))
         _start_run(args, "adapt", inputs)
