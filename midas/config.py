@@ -7,9 +7,13 @@ midas hard-codes a hyperparameter.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
+import math
+import types
 import typing
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -408,26 +412,142 @@ class Config:
 
 
 def apply_overrides(config: Config, overrides: list[str]) -> Config:
-    """``["stage2.online_env_steps=2000", "replay.batch_size=32"]`` -> a new config (values parsed as JSON)."""
+    """``["stage2.online_env_steps=2000", "replay.batch_size=32"]`` -> a new config (values parsed as JSON).
+
+    Each value must have its field's type (``typing.get_type_hints`` of the dataclass: an int for ``int``, a list for
+    a ``tuple``) and lie in the field's range (``FIELD_RANGES``); a bare word is a string. Anything else is refused
+    with a sentence naming the override, before a command writes anything.
+    """
     data = config.to_dict()
     for item in overrides:
         key, sep, raw = item.partition("=")
         if not sep:
             raise MidasError(f"Override {item!r} has no '=': expected section.field=value.")
-        try:
-            value = json.loads(raw)
-        except json.JSONDecodeError:
-            value = raw  # a bare string
-        node = data
         *path, last = key.split(".")
+        node, section = data, config
         for part in path:
-            if not isinstance(node.get(part), dict):
+            if not dataclasses.is_dataclass(getattr(section, part, None)):
                 raise MidasError(f"Override {item!r}: {part!r} is not a config section.")
-            node = node[part]
-        if last not in node or isinstance(node[last], dict):
-            raise MidasError(f"Override {item!r}: no field {last!r} there; expected one of {sorted(node)}.")
-        node[last] = value
+            node, section = node[part], getattr(section, part)
+        names = [f.name for f in dataclasses.fields(section)]
+        if last not in names or dataclasses.is_dataclass(getattr(section, last)):
+            raise MidasError(f"Override {item!r}: no field {last!r} there; expected one of {sorted(names)}.")
+        node[last] = _override_value(item, key, raw, typing.get_type_hints(type(section))[last], getattr(section, last))
     return Config.from_dict(data)
+
+
+def _override_value(item: str, key: str, raw: str, kind: Any, current: Any) -> Any:
+    """The value of one override, as its field's type ``kind`` and range take it."""
+    try:
+        value = json.loads(raw)
+    except json.JSONDecodeError:
+        value = raw  # a bare string
+    if kind is str and not isinstance(value, str):
+        value = raw  # a string field takes the text as written ("stage2.precision=bf16", "pretrain.tasks=1")
+    given = repr(value) if isinstance(value, str) else json.dumps(value)
+    try:
+        value = _typed(value, kind)
+    except ValueError:
+        example = current if isinstance(current, str) else json.dumps(current)
+        raise MidasError(f"Override {item!r}: {key} is {given}: expected {_describe(kind)} ({_annotation(kind)}),"
+                         f" e.g. {example}.") from None
+    valid, expected = FIELD_RANGES.get(key.rsplit(".", 1)[-1], (None, None))
+    if valid is not None and not valid(value):
+        raise MidasError(f"Override {item!r}: {key} is {given}: expected {expected}.")
+    return value
+
+
+def _typed(value: Any, kind: Any) -> Any:
+    """``value`` (as JSON reads it) as a field of type ``kind`` holds it; ValueError if it is not of that type.
+
+    Ints are not booleans, floats take ints and must be finite, a tuple reads from a JSON list (of the right length
+    when the tuple has one). A type this does not know is taken as given.
+    """
+    origin, args = typing.get_origin(kind), typing.get_args(kind)
+    if kind is bool:
+        ok = isinstance(value, bool)
+    elif kind is int:
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif kind is float:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+        value = float(value) if ok else value
+    elif kind is str:
+        ok = isinstance(value, str)
+    elif kind is type(None):
+        ok = value is None
+    elif origin in (tuple, list):
+        ok = isinstance(value, (list, tuple))
+        if ok and origin is tuple and args and args[-1] is not Ellipsis:
+            if len(value) != len(args):
+                raise ValueError(kind)
+            value = tuple(_typed(v, k) for v, k in zip(value, args))
+        elif ok:
+            value = [_typed(v, args[0]) for v in value] if args else list(value)
+            value = tuple(value) if origin is tuple else value
+    elif origin in (typing.Union, types.UnionType):
+        for option in args:
+            with contextlib.suppress(ValueError):
+                return _typed(value, option)
+        ok = False
+    elif origin is typing.Literal:
+        ok = value in args
+    else:
+        ok = True
+    if not ok:
+        raise ValueError(kind)
+    return value
+
+
+_WORDS = {bool: ("true or false", "booleans"), int: ("an integer", "integers"), float: ("a number", "numbers"),
+          str: ("a string", "strings"), type(None): ("null", "nulls")}
+
+
+def _describe(kind: Any, plural: bool = False) -> str:
+    """What a value of type ``kind`` is, in words: "an integer", "a list of integers"."""
+    origin, args = typing.get_origin(kind), typing.get_args(kind)
+    if kind in _WORDS:
+        return _WORDS[kind][plural]
+    if origin in (tuple, list):
+        if origin is tuple and args and args[-1] is not Ellipsis:
+            return f"a list of {len(args)} {_describe(args[0], plural=True) if len(set(args)) == 1 else 'values'}"
+        return f"a list of {_describe(args[0], plural=True) if args else 'values'}"
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(_describe(option, plural) for option in args)
+    if origin is typing.Literal:
+        return f"one of {list(args)}"
+    return _annotation(kind)
+
+
+def _annotation(kind: Any) -> str:
+    return kind.__name__ if isinstance(kind, type) and not typing.get_args(kind) else str(kind).replace("typing.", "")
+
+
+def _at_least(low: float) -> Callable[[Any], bool]:
+    return lambda value: value >= low
+
+
+# What each field's docstring says its values must be, where a value outside would fail later (a traceback from torch,
+# or an error after the run folder was written) or run silently wrong, and no agent constructor checks it already.
+# Keyed by field name: a name means the same in every section (batch_size of the replay, of Stage I, of Filtered BC).
+FIELD_RANGES: dict[str, tuple[Callable[[Any], bool], str]] = {
+    **dict.fromkeys(("chunk_size", "max_episode_steps", "capacity", "batch_size", "num_critics", "candidates", "elites",
+                     "lora_rank", "steps", "eval_episodes", "curve_eval_episodes", "eval_every", "checkpoint_every"),
+                    (_at_least(1), "an integer >= 1")),
+    "hidden": (lambda widths: len(widths) > 0 and min(widths) >= 1, "a non-empty list of layer widths >= 1"),
+    **dict.fromkeys(("actor_lr", "critic_lr", "temperature_lr", "peak_lr", "min_lr"),
+                    (_at_least(0), "a learning rate >= 0")),
+    **dict.fromkeys(("tau", "success_ratio", "offline_ratio_start", "offline_ratio_end"),
+                    (lambda value: 0 <= value <= 1, "a fraction in [0, 1]")),
+    "gamma": (lambda value: 0 < value <= 1, "a discount in (0, 1]"),
+    "lora_dropout": (lambda value: 0 <= value < 1, "a dropout probability in [0, 1)"),
+    **dict.fromkeys(("grad_clip", "actor_init_std", "lora_alpha"), (lambda value: value > 0, "a value > 0")),
+    **dict.fromkeys(("weight_decay", "parl_step_size", "penalty_weight", "success_bc_weight"),
+                    (_at_least(0), "a value >= 0")),
+    **dict.fromkeys(("warmup_env_steps", "warmup_steps", "warmup_updates", "online_env_steps", "parl_steps",
+                     "collect_env_steps", "critic_updates_per_step", "actor_updates_per_step", "updates_per_step",
+                     "actor_start_env_steps", "success_min_size", "ratio_decay_steps", "decay_steps"),
+                    (_at_least(0), "a count >= 0")),
+}
 
 
 def _build(cls: type, data: Any, where: str) -> Any:
@@ -443,10 +563,12 @@ def _build(cls: type, data: Any, where: str) -> Any:
         kind = hints[key]
         if dataclasses.is_dataclass(kind):
             kwargs[key] = _build(kind, value, f"{where}.{key}")
-        elif typing.get_origin(kind) is tuple:
-            kwargs[key] = tuple(value)
-        else:
-            kwargs[key] = value
+            continue
+        try:
+            kwargs[key] = _typed(value, kind)
+        except ValueError:
+            raise MidasError(f"Field {key!r} of config section {where!r} is {value!r}: expected {_describe(kind)}"
+                             f" ({_annotation(kind)}).") from None
     return cls(**kwargs)
 
 

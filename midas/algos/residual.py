@@ -71,6 +71,10 @@ class ResidualAgent(ResidualActorCritic):
         if config.demo_chunk_stride < 0:
             raise MidasError(f"stage2.demo_chunk_stride is {config.demo_chunk_stride}: expected 0 (consecutive chunks)"
                              " or a stride >= 1 in primitive steps.")
+        ranked = config.candidates + config.parl_base_candidate  # PA-RL's top-M is taken among these
+        if config.elites > ranked:
+            raise MidasError(f"stage2.elites is {config.elites}: expected at most the {ranked} ranked PA-RL candidates"
+                             f" (stage2.candidates{' + the base chunk' if config.parl_base_candidate else ''}).")
         self.config, self.chunk_shape, self.gamma = config, tuple(chunk_shape), gamma
         self.demo_chunk_stride = config.demo_chunk_stride or None
         self.grad_clip = config.grad_clip
