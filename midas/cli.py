@@ -647,7 +647,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("eval", help="evaluate a policy: success rate with a 95 %% CI, mean episode length, JSON",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--policy", default=None, help="policy folder (generalist or Stage I); default: the shipped generalist")
+    p.add_argument("--policy", default=None, help="policy folder, or the run folder of a finished midas pretrain, bc,"
+                   " rl, adapt or filtered-bc (a Stage II run acts as its final evaluation did); default: the shipped"
+                   " generalist")
     p.add_argument("--task", required=True, help="Meta-World task name")
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--reset", default="full", help="full, fixed[:V] or near:R[:V]")

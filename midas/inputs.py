@@ -18,10 +18,7 @@ from typing import Any
 
 from midas.data.episodes import Episode
 from midas.errors import MidasError
-from midas.policies.loading import policy_folder, policy_meta
-
-STAGE1_TYPE = "midas-stage1"  # midas.algos.stage1.STAGE1_TYPE, without importing torch and peft for a check
-GENERALIST_TYPE = "midas-generalist"  # midas.policies.generalist.model.POLICY_TYPE
+from midas.policies.loading import GENERALIST_TYPE, STAGE1_TYPE, policy_folder, policy_meta
 
 
 def demos_fingerprint(episodes: Sequence[Episode]) -> str:
@@ -56,13 +53,19 @@ def check_demos(episodes: Sequence[Episode], task: str, source: str | Path, succ
                          f" expected successful demonstrations of {task!r}.")
 
 
-def check_base(base: str | Path | None, task: str, flag: str = "--base", kind: str | None = None) -> dict[str, Any]:
-    """Refuse a Stage I policy cloned on another task than ``task``, or (``kind``) a policy of another type; return
-    the policy's config.json. The generalist is multi-task: any task goes."""
+BASE_KINDS = {GENERALIST_TYPE: "a generalist checkpoint (the shipped one, or midas pretrain's)",
+              STAGE1_TYPE: "a Stage I policy (a midas bc run folder)"}
+"""The policies a base can be, in words: what Stage I and II sit on (a Stage II policy is not a base)."""
+
+
+def check_base(base: str | Path | None, task: str, flag: str = "--base",
+               kind: str | tuple[str, ...] = tuple(BASE_KINDS)) -> dict[str, Any]:
+    """Refuse a policy of another type than ``kind`` (one or several), or a Stage I policy cloned on another task than
+    ``task``; return the policy's config.json. The generalist is multi-task: any task goes."""
     meta = policy_meta(base)
-    if kind is not None and meta.get("type") != kind:
-        what = {STAGE1_TYPE: "a Stage I policy (a midas bc run folder)",
-                GENERALIST_TYPE: "a generalist checkpoint (the shipped one, or midas pretrain's)"}[kind]
+    kinds = (kind,) if isinstance(kind, str) else kind
+    if meta.get("type") not in kinds:
+        what = " or ".join(BASE_KINDS[k] for k in kinds)
         raise MidasError(f"{flag} {str(base)!r} holds a policy of type {meta.get('type')!r}: expected {what}.")
     tasks = meta.get("tasks") if meta.get("type") == STAGE1_TYPE else None
     if tasks is not None and task not in tasks:

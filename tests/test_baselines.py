@@ -22,6 +22,12 @@ TINY_DICE = DiceRLConfig(hidden=(16, 16), bottleneck_dim=8, num_critics=2, actio
 TINY_DSRL = DSRLConfig(hidden=(16, 16), collect_env_steps=10, updates_per_step=1)
 
 
+def agent_config(algorithm: str, **stage2):
+    """A tiny config of each agent on the shared loop (MiDAS: ``tiny_config``; the baselines: their tiny sections)."""
+    config = tiny_config(algorithm=algorithm, **stage2)
+    return dataclasses.replace(config, dice_rl=TINY_DICE, dsrl=TINY_DSRL)
+
+
 def batch(n=5, dim=6, seed=0):
     g = torch.Generator().manual_seed(seed)
     return {"embedding": torch.randn(n, dim, generator=g), "next_embedding": torch.randn(n, dim, generator=g),

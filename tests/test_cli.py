@@ -118,6 +118,12 @@ def test_adapt_end_to_end_and_resume(tmp_path, tiny_base, capsys):
     assert "--resume" in capsys.readouterr().err
     assert main(["adapt", "--resume", str(out), "--quiet"]) == 0  # ...and a resume of a finished run just reports
     assert json.loads((out / "summary.json").read_text()) == summary
+    # the adapt folder evaluates as its result, the Stage II policy, as the run's final evaluation did
+    assert main(["eval", "--policy", str(out), "--task", "door-unlock", "--episodes", "2", "--reset", "fixed",
+                 "--max-steps", "50", "--json", str(tmp_path / "eval.json"), "--quiet"]) == 0
+    final, again = (json.loads(p.read_text()) for p in (out / "stage2/final_eval.json", tmp_path / "eval.json"))
+    assert (again["successes"], again["lengths"], again["seed"]) == (final["successes"], final["lengths"], final["seed"])
+    assert json.loads((out / "stage2/policy/config.json").read_text())["base"] == "../../stage1/policy"
 
 
 def test_rl_online_env_steps_extends_a_finished_run(tmp_path, tiny_base, capsys):

@@ -11,6 +11,7 @@ from midas.data.replay import episode_to_chunks
 from midas.envs.resets import FixedReset
 from midas.errors import MidasError
 from midas.policies import GeneralistPolicy
+from midas.policies.loading import load_policy
 
 TINY = StageIIConfig(bottleneck_dim=8, hidden=(32, 32, 32), num_critics=2, candidates=4, elites=2, parl_steps=2,
                      critic_updates_per_step=1, actor_updates_per_step=1, warmup_env_steps=10, warmup_steps=4,
@@ -24,8 +25,9 @@ def tiny_config(**stage2):
                                stage2=dataclasses.replace(TINY, **stage2))
 
 
-def make_run(tiny_base, demo, run_dir, config=None, seed=0):
-    return Stage2Run(GeneralistPolicy.load(tiny_base), "door-unlock", FixedReset(tuple(demo.config)), [demo],
+def make_run(base, demo, run_dir, config=None, seed=0):
+    """A tiny Stage II run of door-unlock on ``base`` (a policy folder, loaded as midas rl loads --base)."""
+    return Stage2Run(load_policy(base), "door-unlock", FixedReset(tuple(demo.config)), [demo],
                      config or tiny_config(), run_dir, seed=seed, quiet=True)
 
 
@@ -75,6 +77,7 @@ def test_extending_a_finished_run_matches_a_longer_run(tiny_base, door_unlock_de
     assert extended.counters.phase == "online"
     extended.train()
     assert json.loads((tmp_path / "split/final_eval_10.json").read_text()) == first_final
+    assert json.loads((tmp_path / "split/policy/config.json").read_text())["online_env_steps"] == 20  # rewritten
     assert (tmp_path / "split/final_eval.json").exists()
     saved = json.loads((tmp_path / "split/config.json").read_text())
     assert saved["config"]["stage2"]["online_env_steps"] == 20

@@ -34,6 +34,7 @@ class Agent:
     """Networks, optimisers and updates of one algorithm; subclasses set the class flags and implement the methods."""
 
     schedule: Schedule
+    actor: torch.nn.Module
     uses_demos = True
     """The K demonstrations seed the replay (DSRL's noise-space replay cannot hold them: their noise is unknown)."""
     demos_in_main = True
@@ -68,6 +69,11 @@ class Agent:
     def modules(self) -> dict[str, torch.nn.Module]:
         raise NotImplementedError
 
+    def acting_modules(self) -> dict[str, torch.nn.Module]:
+        """What :meth:`act` needs besides the config: the actor (MiDAS's and DICE-RL's residual actor, DSRL's
+        noise-space actor); a finished run's ``policy/`` stores these alone (``midas.algos.stage2_policy``)."""
+        return {"actor": self.actor}
+
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         raise NotImplementedError
 
@@ -79,11 +85,14 @@ class Agent:
         optimizer.step()
         return float(norm)
 
-    def tensors(self) -> dict[str, torch.Tensor]:
-        return {f"{name}.{k}": v for name, m in self.modules().items() for k, v in m.state_dict().items()}
+    def tensors(self, modules: dict[str, torch.nn.Module] | None = None) -> dict[str, torch.Tensor]:
+        """The weights of ``modules`` (default: all of the agent's) under flat names, ``actor.mean.weight``."""
+        modules = self.modules() if modules is None else modules
+        return {f"{name}.{k}": v for name, m in modules.items() for k, v in m.state_dict().items()}
 
-    def load_tensors(self, tensors: dict[str, Any]) -> None:
-        for name, module in self.modules().items():
+    def load_tensors(self, tensors: dict[str, Any], modules: dict[str, torch.nn.Module] | None = None) -> None:
+        """Load :meth:`tensors` output into ``modules`` (default: all); each module must find all of its weights."""
+        for name, module in (self.modules() if modules is None else modules).items():
             module.load_state_dict({k[len(name) + 1:]: v for k, v in tensors.items() if k.startswith(name + ".")})
 
 
@@ -119,6 +128,10 @@ class ResidualActorCritic(Agent):
         return {"actor_optimizer": self.actor_optimizer, "critic_optimizer": self.critic_optimizer}
 
 
+AGENT_SECTIONS = {"midas": "stage2", "dice-rl": "dice_rl", "dsrl": "dsrl"}
+"""Each algorithm of ``stage2.algorithm`` and the config section that holds its update settings."""
+
+
 def make_agent(config, embed_dim: int, chunk_shape: tuple[int, int]) -> Agent:
     """The agent that ``config.stage2.algorithm`` names."""
     from midas.algos.dice_rl import DiceRLAgent
@@ -133,4 +146,4 @@ def make_agent(config, embed_dim: int, chunk_shape: tuple[int, int]) -> Agent:
         return DiceRLAgent(embed_dim, chunk_shape, config.dice_rl)
     if name == "dsrl":
         return DSRLAgent(embed_dim, chunk_shape, config.dsrl)
-    raise MidasError(f"stage2.algorithm is {name!r}: expected one of 'midas', 'dice-rl', 'dsrl'.")
+    raise MidasError(f"stage2.algorithm is {name!r}: expected one of {', '.join(map(repr, AGENT_SECTIONS))}.")

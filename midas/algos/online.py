@@ -16,7 +16,8 @@ generators are saved with each checkpoint, so a resumed run reaches the state of
 
 Run folder: ``config.json`` (with the ``provenance`` of the invocation that made it, and of each resume under
 ``resumed``), ``metrics.jsonl`` (one line per episode and per evaluation), ``learning_curve.png``, ``state/`` (networks,
-optimisers, replay, RNG, counters), ``final_eval.json`` (with the ``provenance`` of the invocation that wrote it).
+optimisers, replay, RNG, counters), ``final_eval.json`` (with the ``provenance`` of the invocation that wrote it) and,
+once finished, ``policy/`` (the actor and a reference to pi_base^K: ``midas.algos.stage2_policy``).
 """
 
 from __future__ import annotations
@@ -32,7 +33,8 @@ import torch
 from safetensors.torch import load_file, save_file
 from tqdm import tqdm
 
-from midas.algos.agent import Agent, make_agent
+from midas.algos.agent import make_agent
+from midas.algos.stage2_policy import AdaptedPolicy, FrozenBase, base_fingerprint, save_stage2_policy
 from midas.checkpoint import load_optimizer_state, optimizer_state
 from midas.config import Config
 from midas.data.episodes import Episode
@@ -44,49 +46,6 @@ from midas.errors import MidasError
 from midas.evaluation import EVAL_SEED_OFFSET, evaluate
 from midas.io import atomic_directory, atomic_write_json, atomic_write_text
 from midas.provenance import capture, finish, record_resume
-
-
-class FrozenBase:
-    """pi_base^K, frozen: per observation batch, its embedding and one base chunk."""
-
-    def __init__(self, policy):
-        self.policy = policy.eval()
-        for p in policy.parameters():
-            p.requires_grad_(False)
-
-    @torch.no_grad()
-    def features(self, states: np.ndarray, instruction: str,
-                 noise: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """The embedding and one base chunk (from ``noise``, or a fresh draw) at each state."""
-        obs = self._obs(states, instruction)
-        return self.policy.embed(obs), self.policy.sample(obs, noise)
-
-    @torch.no_grad()
-    def chunk(self, states: np.ndarray, instruction: str, noise: torch.Tensor) -> torch.Tensor:
-        """pi_base^K's chunk from the given noise at each state (no embedding: DSRL's decoder)."""
-        return self.policy.sample(self._obs(states, instruction), noise)
-
-    @staticmethod
-    def _obs(states: np.ndarray, instruction: str) -> dict:
-        return {"state": torch.as_tensor(states, dtype=torch.float32), "instruction": [instruction] * len(states)}
-
-
-class AdaptedPolicy:
-    """pi_RL^K for evaluation: the base chunk from the given noise, then the agent's deterministic action (or, with
-    ``deterministic=False``, a sample of it, as the online episodes act)."""
-
-    def __init__(self, base: FrozenBase, agent: Agent, deterministic: bool = True):
-        self.base, self.agent, self.deterministic = base, agent, deterministic
-        self.noise_shape = base.policy.noise_shape
-        self.chunk_size = base.policy.chunk_size
-
-    @torch.no_grad()
-    def sample(self, obs, noise=None):
-        embedding = self.base.policy.embed(obs)
-        base_chunk = self.base.policy.sample(obs, noise)
-        chunk, _ = self.agent.act(embedding, base_chunk, noise, lambda n: self.base.policy.sample(obs, n),
-                                  deterministic=self.deterministic)
-        return chunk
 
 
 def stage2_spec(state_dim: int, embed_dim: int, chunk_shape: tuple[int, int]):
@@ -149,6 +108,7 @@ class Stage2Run:
         self.run_dir = Path(run_dir)
         self.base = FrozenBase(base_policy)
         self.chunk_shape = check_chunk_shape(base_policy, config)
+        self.base_sha256 = base_fingerprint(base_policy)  # what policy/ will name as its base
         self.env = ChunkedMetaWorldEnv(task, reset, config.env, seed=seed)
         self.task, self.reset = self.env.task.name, reset
         torch.manual_seed(seed)
@@ -297,6 +257,7 @@ class Stage2Run:
                 self._evaluate(c.curve_eval_episodes)
                 self.counters.phase = "done"
                 self._save()
+        self.save_policy()
         self.plot()
         return self.final_evaluation()
 
@@ -339,6 +300,12 @@ class Stage2Run:
 
     def policy(self, deterministic: bool = True) -> AdaptedPolicy:
         return AdaptedPolicy(self.base, self.agent, deterministic)
+
+    def save_policy(self) -> None:
+        """Write ``policy/``, the finished run as a policy (``midas eval --policy RUN_DIR``; ``stage2_policy``)."""
+        save_stage2_policy(self.run_dir / "policy", self.agent, self.config, self.base.policy, self.base_sha256,
+                           {"tasks": [self.task], "seed": self.seed,
+                            "online_env_steps": self.counters.online_env_steps, "provenance": finish(self.provenance)})
 
     def _evaluate(self, episodes: int) -> dict[str, Any]:
         result = evaluate(self.policy(), self.task, episodes, self.reset, seed=EVAL_SEED_OFFSET + self.seed,

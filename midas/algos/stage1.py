@@ -32,8 +32,8 @@ from midas.io import atomic_directory, atomic_write_json
 from midas.provenance import finish
 from midas.policies.generalist.model import GeneralistConfig, GeneralistPolicy
 from midas.policies.language import InstructionEncoder
+from midas.policies.loading import DEFAULT_GENERALIST, STAGE1_TYPE
 
-STAGE1_TYPE = "midas-stage1"
 FORMAT_VERSION = 1
 ADAPTER_FILE = "adapter.safetensors"
 
@@ -73,8 +73,6 @@ def trainable_state(policy: GeneralistPolicy) -> dict[str, torch.Tensor]:
 def train_stage1(base_path: Path | None, episodes: list[Episode], config: StageIConfig, out: str | Path, seed: int,
                  quiet: bool = False, provenance: dict[str, Any] | None = None) -> GeneralistPolicy:
     """Fine-tune the base checkpoint on ``episodes``; write ``OUT/policy`` (resumable through ``OUT/train``)."""
-    from midas.policies.loading import DEFAULT_GENERALIST
-
     out = Path(out)
     base_folder = Path(base_path) if base_path is not None else DEFAULT_GENERALIST
     policy = GeneralistPolicy.load(base_folder)
@@ -121,8 +119,6 @@ def train_from_scratch(episodes: list[Episode], config: StageIConfig, out: str |
     Same loss, optimiser, schedule and steps as Stage I; state normalisation from the demonstrations; the instruction
     embeddings are taken from the shipped checkpoint's cache, so no language model is loaded.
     """
-    from midas.policies.loading import DEFAULT_GENERALIST
-
     out = Path(out)
     torch.manual_seed(seed)
     cache = GeneralistPolicy.load(DEFAULT_GENERALIST).encoder.cache if DEFAULT_GENERALIST.exists() else None
@@ -139,8 +135,6 @@ def train_from_scratch(episodes: list[Episode], config: StageIConfig, out: str |
 
 def load_stage1(folder: str | Path, base_override: str | Path | None = None) -> GeneralistPolicy:
     """pi_base^K: the base checkpoint with the saved adapters and head; refuses a base whose weights differ."""
-    from midas.policies.loading import DEFAULT_GENERALIST
-
     folder = Path(folder)
     meta: dict[str, Any] = json.loads((folder / "config.json").read_text())
     if meta.get("format_version") != FORMAT_VERSION:

@@ -1,8 +1,18 @@
-"""Load any midas policy folder by its ``config.json`` type; with no path, the shipped generalist."""
+"""Load any midas policy folder through a registry keyed by its ``config.json`` type; with no path, the shipped
+generalist.
+
+Every policy folder says what it is in its config.json (``type``); ``LOADERS`` maps each type to the function that
+loads it, named ``module:function`` and imported only when a folder of that type is loaded. The loaders live above
+this layer (Stage I's needs peft, Stage II's the agents, both on top of this one), and the checks that only read a
+folder's type (``midas.inputs``) must not import torch, peft or the agents; an external policy registers its own type
+with :func:`register_loader`.
+"""
 
 from __future__ import annotations
 
+import importlib
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -10,21 +20,43 @@ from midas.errors import MidasError
 
 DEFAULT_GENERALIST = Path(__file__).resolve().parent / "checkpoints" / "generalist-ml45"
 
+GENERALIST_TYPE = "midas-generalist"  # a generalist checkpoint: midas pretrain, or the shipped one
+STAGE1_TYPE = "midas-stage1"  # pi_base^K: LoRA adapters and head on a generalist (midas bc, midas filtered-bc)
+STAGE2_TYPE = "midas-stage2"  # pi_RL^K: a Stage II agent's actor on a frozen pi_base^K (midas rl, midas adapt)
+
+LOADERS: dict[str, str | Callable[[Path], Any]] = {
+    GENERALIST_TYPE: "midas.policies.generalist.model:GeneralistPolicy.load",
+    STAGE1_TYPE: "midas.algos.stage1:load_stage1",
+    STAGE2_TYPE: "midas.algos.stage2_policy:load_stage2",
+}
+"""Policy type -> its loader (``module:function``, or the function itself), which takes the policy folder."""
+
+RUN_POLICIES = ("policy", "stage2/policy")
+"""Where a run folder keeps its policy: midas pretrain, bc, rl and filtered-bc in ``policy/``, midas adapt its
+result (the Stage II policy) in ``stage2/policy/``. A run folder's own config.json (midas rl's, filtered-bc's) is the
+run's settings, not a policy: the policy inside comes first."""
+
+
+def register_loader(kind: str, loader: str | Callable[[Path], Any]) -> None:
+    """Make folders whose config.json says ``"type": kind`` loadable by :func:`load_policy` (an external policy)."""
+    LOADERS[kind] = loader
+
 
 def policy_folder(path: str | Path | None = None) -> Path:
-    """The folder holding the policy's config.json: ``path`` itself, or ``path/policy`` for a run folder of midas
-    pretrain or midas bc; with no path, the shipped generalist."""
-    folder = Path(path) if path is not None else DEFAULT_GENERALIST
-    if not (folder / "config.json").exists() and (folder / "policy" / "config.json").exists():
-        folder = folder / "policy"  # a run folder of midas pretrain or midas bc
-    if not (folder / "config.json").exists():
+    """The folder holding the policy's config.json: the policy of a run folder (``RUN_POLICIES``), or ``path`` itself;
+    with no path, the shipped generalist."""
+    given = Path(path) if path is not None else DEFAULT_GENERALIST
+    found = [folder for folder in (*(given / sub for sub in RUN_POLICIES), given) if (folder / "config.json").exists()]
+    folder = found[0] if found else given
+    if not found:
         where = "the shipped generalist" if path is None else repr(str(folder))
-        raise MidasError(f"No policy at {where} (no config.json): expected a folder written by midas pretrain or midas bc.")
+        raise MidasError(f"No policy at {where} (no config.json): expected a policy folder, or a run folder of midas"
+                         " pretrain, bc, rl, adapt or filtered-bc that has finished.")
     return folder
 
 
 def policy_meta(path: str | Path | None = None) -> dict[str, Any]:
-    """The policy's config.json (its ``type``; a Stage I policy also records the ``tasks`` it was cloned on)."""
+    """The policy's config.json (its ``type``; Stage I and II policies also record the ``tasks`` they learned)."""
     config = policy_folder(path) / "config.json"
     try:
         meta = json.loads(config.read_text())
@@ -36,15 +68,25 @@ def policy_meta(path: str | Path | None = None) -> dict[str, Any]:
 
 
 def load_policy(path: str | Path | None = None):
-    """A generalist checkpoint, or a Stage I policy (adapters + head on top of its base checkpoint)."""
-    from midas.policies.generalist.model import POLICY_TYPE, GeneralistPolicy
-
+    """The policy of a folder (or run folder) by its type's loader; ``source_folder`` records where it came from, so
+    that what is built on it (a Stage II run) can name its base."""
     folder = policy_folder(path)
     kind = policy_meta(path).get("type")
-    if kind == POLICY_TYPE:
-        return GeneralistPolicy.load(folder)
-    from midas.algos.stage1 import STAGE1_TYPE, load_stage1
+    if kind is None:  # a run's own config.json (an unfinished midas rl run has no policy/ yet)
+        raise MidasError(f"{str(folder / 'config.json')!r} names no policy type: expected a policy folder, or a run"
+                         " folder of midas pretrain, bc, rl, adapt or filtered-bc that has finished.")
+    if kind not in LOADERS:
+        raise MidasError(f"{str(folder)!r} holds a policy of type {kind!r}: expected one of {sorted(LOADERS)}.")
+    policy = _resolve(LOADERS[kind])(folder)
+    policy.source_folder = folder.resolve()
+    return policy
 
-    if kind == STAGE1_TYPE:
-        return load_stage1(folder)
-    raise MidasError(f"{str(folder)!r} holds a policy of type {kind!r}: expected {POLICY_TYPE!r} or {STAGE1_TYPE!r}.")
+
+def _resolve(loader: str | Callable[[Path], Any]) -> Callable[[Path], Any]:
+    if callable(loader):
+        return loader
+    module, _, name = loader.partition(":")
+    target: Any = importlib.import_module(module)
+    for part in name.split("."):
+        target = getattr(target, part)
+    return target

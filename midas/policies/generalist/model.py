@@ -27,8 +27,9 @@ from torch import nn
 from midas.errors import MidasError
 from midas.io import atomic_write_json
 from midas.policies.language import LANGUAGE_DIM, InstructionEncoder
+from midas.policies.loading import GENERALIST_TYPE
 
-POLICY_TYPE = "midas-generalist"
+POLICY_TYPE = GENERALIST_TYPE
 FORMAT_VERSION = 1
 # Slices of Meta-World's 39-d observation, one token each.
 STATE_TOKENS = {"hand": (0, 4), "object_1": (4, 11), "object_2": (11, 18), "hand_prev": (18, 22),

@@ -1,0 +1,162 @@
+"""pi_RL^K as a policy: the frozen pi_base^K, the agent's acting on it, and the policy folder a finished Stage II run
+writes.
+
+``Stage2Run`` (``midas rl``, ``midas adapt``) writes ``RUN/policy`` when the run finishes, and ``midas eval --policy
+RUN`` loads it through the registry (``midas.policies.loading``) by its type::
+
+    config.json         type midas-stage2, the algorithm and its config section (the agent is rebuilt from it), the
+                        chunk shape and embedding size, the base policy folder pi_base^K (its path relative to this
+                        folder, or "default" for the shipped generalist) and that folder's fingerprint
+                        (``inputs.policy_fingerprint``), the task, seed and online chunks, and the provenance of the
+                        invocation that wrote it
+    actor.safetensors   what acting needs (``Agent.acting_modules``): the actor; DSRL's acts in pi_base^K's noise space
+
+Only the actor is stored: the critics, optimisers and replay stay in the run's ``state/``. A loaded policy acts as the
+run's own evaluations do (``AdaptedPolicy``, deterministic), so it reproduces ``final_eval.json`` at the same seed.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+
+from midas.algos.agent import AGENT_SECTIONS, Agent, make_agent
+from midas.config import Config
+from midas.errors import MidasError
+from midas.inputs import policy_fingerprint
+from midas.io import atomic_directory, atomic_write_json
+from midas.policies.loading import DEFAULT_GENERALIST, STAGE2_TYPE, load_policy, policy_meta
+
+FORMAT_VERSION = 1
+ACTOR_FILE = "actor.safetensors"
+REQUIRED = ("algorithm", "config", "chunk_shape", "embed_dim", "base", "base_sha256")
+
+
+class FrozenBase:
+    """pi_base^K, frozen: per observation batch, its embedding and one base chunk."""
+
+    def __init__(self, policy):
+        self.policy = policy.eval()
+        for p in policy.parameters():
+            p.requires_grad_(False)
+
+    @torch.no_grad()
+    def features(self, states: np.ndarray, instruction: str,
+                 noise: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """The embedding and one base chunk (from ``noise``, or a fresh draw) at each state."""
+        obs = self._obs(states, instruction)
+        return self.policy.embed(obs), self.policy.sample(obs, noise)
+
+    @torch.no_grad()
+    def chunk(self, states: np.ndarray, instruction: str, noise: torch.Tensor) -> torch.Tensor:
+        """pi_base^K's chunk from the given noise at each state (no embedding: DSRL's decoder)."""
+        return self.policy.sample(self._obs(states, instruction), noise)
+
+    @staticmethod
+    def _obs(states: np.ndarray, instruction: str) -> dict:
+        return {"state": torch.as_tensor(states, dtype=torch.float32), "instruction": [instruction] * len(states)}
+
+
+class AdaptedPolicy:
+    """pi_RL^K for evaluation: the base chunk from the given noise, then the agent's deterministic action (or, with
+    ``deterministic=False``, a sample of it, as the online episodes act)."""
+
+    def __init__(self, base: FrozenBase, agent: Agent, deterministic: bool = True):
+        self.base, self.agent, self.deterministic = base, agent, deterministic
+        self.noise_shape = base.policy.noise_shape
+        self.chunk_size = base.policy.chunk_size
+
+    @torch.no_grad()
+    def sample(self, obs, noise=None):
+        embedding = self.base.policy.embed(obs)
+        base_chunk = self.base.policy.sample(obs, noise)
+        chunk, _ = self.agent.act(embedding, base_chunk, noise, lambda n: self.base.policy.sample(obs, n),
+                                  deterministic=self.deterministic)
+        return chunk
+
+
+def base_fingerprint(policy) -> str:
+    """The fingerprint of the folder pi_base^K was loaded from (``load_policy`` records it as ``source_folder``),
+    taken when a run opens it, so that a base changed on disk later does not pass for the one the run sat on."""
+    folder = getattr(policy, "source_folder", None)
+    if folder is None:
+        raise MidasError("The base policy was not loaded from a policy folder: expected one from"
+                         " midas.policies.loading.load_policy, so that the run's policy/ can name its base.")
+    return policy_fingerprint(folder)
+
+
+def save_stage2_policy(folder: Path, agent: Agent, config: Config, base_policy, base_sha256: str,
+                       record: dict[str, Any]) -> None:
+    """Write (or atomically replace) a Stage II policy folder: ``record`` (task, seed, ...) joins its config.json."""
+    folder, base = Path(folder), Path(base_policy.source_folder).resolve()
+    section = AGENT_SECTIONS[config.stage2.algorithm]
+    reference = "default" if base == DEFAULT_GENERALIST.resolve() else os.path.relpath(base, folder.resolve())
+    meta = {"type": STAGE2_TYPE, "format_version": FORMAT_VERSION, "algorithm": config.stage2.algorithm,
+            "config": {section: config.to_dict()[section]}, "chunk_shape": list(base_policy.noise_shape),
+            "embed_dim": base_policy.embed_dim, "base": reference, "base_sha256": base_sha256, **record}
+    with atomic_directory(folder, overwrite=True) as tmp:
+        save_file({k: v.detach().contiguous() for k, v in agent.tensors(agent.acting_modules()).items()},
+                  str(tmp / ACTOR_FILE))
+        atomic_write_json(tmp / "config.json", meta)
+
+
+def load_stage2(folder: str | Path) -> AdaptedPolicy:
+    """pi_RL^K from a Stage II policy folder, acting deterministically; refuses missing or corrupt weights and a base
+    policy that is not where the folder says or not the one the run sat on."""
+    folder = Path(folder)
+    meta = policy_meta(folder)
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise MidasError(f"{str(folder)!r} is a Stage II policy of format {meta.get('format_version')!r}: expected"
+                         f" {FORMAT_VERSION}.")
+    missing = [key for key in REQUIRED if key not in meta]
+    if missing:
+        raise MidasError(f"{str(folder / 'config.json')!r} lacks {missing}: expected the config.json a finished"
+                         " midas rl run writes.")
+    base_policy = _load_base(folder, meta["base"], meta["base_sha256"])
+    chunk_shape = tuple(meta["chunk_shape"])
+    if tuple(base_policy.noise_shape) != chunk_shape or base_policy.embed_dim != meta["embed_dim"]:
+        raise MidasError(f"The base policy of {str(folder)!r} makes chunks {tuple(base_policy.noise_shape)} and"
+                         f" embeddings of {base_policy.embed_dim}: expected {chunk_shape} and {meta['embed_dim']}.")
+    config = Config.from_dict({"stage2": {"algorithm": meta["algorithm"]}} | meta["config"])
+    agent = make_agent(config, meta["embed_dim"], chunk_shape)
+    _load_actor(agent, folder / ACTOR_FILE)
+    return AdaptedPolicy(FrozenBase(base_policy), agent, deterministic=True)
+
+
+def _load_base(folder: Path, reference: str, fingerprint: str):
+    """pi_base^K as the policy folder names it, refused if it moved or its weights changed."""
+    base = DEFAULT_GENERALIST if reference == "default" else (folder / reference).resolve()
+    if not (base / "config.json").exists():
+        raise MidasError(f"The base policy of {str(folder)!r} is missing: no policy at {str(base)!r} ({reference!r}"
+                         " from the policy folder): expected pi_base^K where it was when the run finished.")
+    if policy_fingerprint(base) != fingerprint:
+        raise MidasError(f"The base policy at {str(base)!r} is not the one {str(folder)!r} was trained on: expected"
+                         f" weights with fingerprint {fingerprint[:12]}… (its config.json's base_sha256).")
+    return load_policy(base)
+
+
+def _load_actor(agent: Agent, path: Path) -> None:
+    if not path.exists():
+        raise MidasError(f"The weights file {str(path)!r} is missing: expected the safetensors actor of a Stage II"
+                         " policy beside its config.json.")
+    try:
+        tensors = load_file(str(path))
+    except (OSError, SafetensorError, RuntimeError) as error:
+        why = (str(error).strip() or type(error).__name__).splitlines()[0]
+        raise MidasError(f"Cannot read {str(path)!r} ({why}): expected the safetensors actor of a Stage II"
+                         " policy.") from None
+    modules = agent.acting_modules()
+    if set(tensors) != set(agent.tensors(modules)):
+        raise MidasError(f"The weights in {str(path)!r} are not those of the policy's {sorted(modules)} (other"
+                         " tensor names): expected the file written with its config.json.")
+    try:
+        agent.load_tensors(tensors, modules)
+    except RuntimeError:
+        raise MidasError(f"The weights in {str(path)!r} do not fit the policy's config (a tensor of another shape):"
+                         " expected the file written with its config.json.") from None
