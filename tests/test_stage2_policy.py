@@ -12,7 +12,6 @@ from safetensors.torch import load_file, save_file
 
 from midas.algos.stage2_policy import ACTOR_FILE, AdaptedPolicy
 from midas.cli import main
-from midas.envs.resets import FixedReset
 from midas.errors import MidasError
 from midas.evaluation import EVAL_SEED_OFFSET, evaluate
 from midas.policies import GeneralistPolicy
@@ -57,10 +56,10 @@ def test_a_finished_run_is_a_policy_that_reproduces_its_final_evaluation(finishe
         noise = torch.randn(8, 10, 4, generator=torch.Generator().manual_seed(0))
         expected = chunks(run.policy(), door_unlock_demo, noise)  # how the run's evaluations act
         torch.testing.assert_close(chunks(loaded, door_unlock_demo, noise), expected, rtol=0, atol=0)
-        assert not torch.equal(chunks(run.base.policy, door_unlock_demo, noise), expected)  # the agent acts, not the base
+        assert not torch.equal(chunks(run.base.policy, door_unlock_demo, noise), expected)  # the agent acts
     final = json.loads((root / "run/final_eval.json").read_text())
-    result = evaluate(loaded, "door-unlock", run.config.stage2.eval_episodes, FixedReset(tuple(door_unlock_demo.config)),
-                      seed=EVAL_SEED_OFFSET + run.seed, env_config=run.config.env, quiet=True)
+    result = evaluate(loaded, "door-unlock", run.config.stage2.eval_episodes, run.reset, quiet=True,
+                      seed=EVAL_SEED_OFFSET + run.seed, env_config=run.config.env)
     assert (result.successes, result.lengths) == (final["successes"], final["lengths"])
 
 
@@ -120,7 +119,7 @@ def test_a_base_that_moved_or_changed_is_refused(copy, tmp_path):
     refused_load(copy / "run", f"The base policy of {str(copy / 'run/policy')!r} is missing: no policy at"
                                f" {str((copy / 'base').resolve())!r} ('../../base' from the policy folder)")
     (copy / "elsewhere").rename(copy / "base")
-    weights = copy / "base" / ("model.safetensors" if (copy / "base/model.safetensors").exists() else "adapter.safetensors")
+    weights = next((copy / "base").glob("*.safetensors"))  # the generalist's model or the Stage I adapters
     tensors = load_file(str(weights))
     name = sorted(tensors)[0]
     tensors[name] = tensors[name] + 1.0
@@ -140,7 +139,8 @@ def test_a_stage2_policy_is_not_a_base(finished, door_unlock_demos, tmp_path, ca
 def test_the_registry_loads_by_type_and_takes_external_types(tiny_base, tmp_path, monkeypatch):
     for loader in LOADERS.values():  # every built-in loader names a function that exists
         assert callable(_resolve(loader))
-    assert isinstance(load_policy(tiny_base), GeneralistPolicy) and load_policy(tiny_base).source_folder == tiny_base.resolve()
+    loaded = load_policy(tiny_base)
+    assert isinstance(loaded, GeneralistPolicy) and loaded.source_folder == tiny_base.resolve()
     (tmp_path / "ext").mkdir()
     (tmp_path / "ext/config.json").write_text(json.dumps({"type": "acme-vla"}))
     with pytest.raises(MidasError, match=r"holds a policy of type 'acme-vla': expected one of \['midas-generalist',"
