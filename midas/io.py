@@ -63,6 +63,15 @@ def atomic_write_json(path: Path, data: Any) -> None:
     atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
 
 
+def keep_lines(path: Path, count: int) -> None:
+    """Cut a log file (metrics.jsonl) back to its first ``count`` lines, the ones a checkpoint counted: what an
+    interrupted run logged after its last checkpoint is logged again when it resumes."""
+    path = Path(path)
+    if path.exists():
+        lines = path.read_text().splitlines()[:count]
+        atomic_write_text(path, "".join(line + "\n" for line in lines))
+
+
 @contextlib.contextmanager
 def atomic_directory(path: Path, overwrite: bool = False) -> Iterator[Path]:
     """Yield a temporary folder that replaces ``path`` only when the block finishes without an exception.

@@ -44,7 +44,7 @@ from midas.envs.metaworld_env import ChunkedMetaWorldEnv
 from midas.envs.resets import ResetDistribution
 from midas.errors import MidasError
 from midas.evaluation import EVAL_SEED_OFFSET, evaluate
-from midas.io import atomic_directory, atomic_write_json, atomic_write_text
+from midas.io import atomic_directory, atomic_write_json, keep_lines
 from midas.provenance import capture, finish, record_resume
 
 
@@ -121,7 +121,8 @@ class Stage2Run:
             if self.counters.phase == "done" and self.counters.online_env_steps < config.stage2.online_env_steps:
                 self._reopen()
             record_resume(self.run_dir / "config.json", self.provenance)
-        else:
+        else:  # a new run, or one interrupted before its first checkpoint: it starts over, and so does its log
+            keep_lines(self.run_dir / "metrics.jsonl", 0)
             for episode in demos:
                 if not episode.success or episode.task != self.task:
                     raise MidasError(f"A demonstration ({episode.task}, seed {episode.seed}) is not a success of"
@@ -354,10 +355,7 @@ class Stage2Run:
         self.rng.bit_generator.state = meta["numpy_rng"]
         self.replay.load(folder / "replay")
         self.counters = Counters(**meta["counters"])
-        metrics = self.run_dir / "metrics.jsonl"
-        if metrics.exists():  # drop what was logged after the checkpoint
-            lines = metrics.read_text().splitlines()[:meta["metrics_lines"]]
-            atomic_write_text(metrics, "".join(line + "\n" for line in lines))
+        keep_lines(self.run_dir / "metrics.jsonl", meta["metrics_lines"])  # drop what was logged after the checkpoint
 
     def _reopen(self) -> None:
         """Continue a finished run to a larger ``stage2.online_env_steps``, as if it had been started with it.
