@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,7 +11,8 @@ import torch
 from midas.algos.dice_rl import DiceRLAgent, anchor_mask
 from midas.algos.dsrl import DSRLAgent
 from midas.algos.residual import ResidualAgent, success_bc_loss
-from midas.config import DiceRLConfig, DSRLConfig, StageIIConfig
+from midas.config import DiceRLConfig, DSRLConfig, EnvConfig, FilteredBCConfig, StageIIConfig, get_preset
+from midas.envs.resets import FixedReset
 from midas.errors import MidasError
 from midas.rl.losses import refine_elites
 from midas.rl.networks import ResidualActor
@@ -246,3 +248,238 @@ def test_filtered_bc_keeps_only_successes_cumulatively_and_resumes(tiny_base, do
 def test_negative_stage2_scales_are_refused(field, value):
     with pytest.raises(MidasError, match=f"stage2.{field}"):
         ResidualAgent(6, CHUNK, dataclasses.replace(StageIIConfig(), **{field: value}))
+
+
+# -- resume: every agent, and Filtered BC ----------------------------------------------------------------------------
+class Interrupted(Exception):
+    """What a kill between two checkpoints does to a run, raised from inside it."""
+
+
+def die_on(owner, method: str, when) -> None:
+    """Make ``owner.method`` raise :class:`Interrupted` on the first call for which ``when(call number)`` holds."""
+    real, calls = getattr(owner, method), []
+
+    def dying(*args, **kwargs):
+        calls.append(None)
+        if when(len(calls)):
+            raise Interrupted(method)
+        return real(*args, **kwargs)
+
+    setattr(owner, method, dying)
+
+
+def rows(run_dir, drop=("wall_s",)):
+    """metrics.jsonl without the wall-clock: the same rows for a resumed run as for an uninterrupted one."""
+    lines = (run_dir / "metrics.jsonl").read_text().splitlines()
+    return [{k: v for k, v in json.loads(line).items() if k not in drop} for line in lines]
+
+
+def assert_same_run(resumed, full):
+    """Agent weights, optimiser states, replay, counters, metrics, final evaluation and policy/ all equal."""
+    from midas.checkpoint import optimizer_state
+
+    a, b = full.agent.tensors(), resumed.agent.tensors()
+    assert a.keys() == b.keys()
+    for name in a:
+        torch.testing.assert_close(b[name], a[name], rtol=0, atol=0, msg=name)
+    for name, optimizer in full.agent.optimizers().items():  # DSRL's temperature optimiser too
+        (full_tensors, full_meta), (tensors, meta) = (optimizer_state(o.agent.optimizers()[name], name)
+                                                      for o in (full, resumed))
+        assert meta == full_meta and tensors.keys() == full_tensors.keys(), name
+        for key in tensors:
+            torch.testing.assert_close(tensors[key], full_tensors[key], rtol=0, atol=0, msg=key)
+    for buffer in ("main", "success"):
+        ours, theirs = getattr(resumed.replay, buffer).arrays(), getattr(full.replay, buffer).arrays()
+        assert ours.keys() == theirs.keys()
+        for key in ours:
+            np.testing.assert_array_equal(ours[key], theirs[key], err_msg=f"{buffer}.{key}")
+    counters = lambda run: {k: v for k, v in run.counters.__dict__.items() if k != "wall_seconds"}  # noqa: E731
+    assert counters(resumed) == counters(full)
+    assert rows(resumed.run_dir) == rows(full.run_dir)
+    finals = [json.loads((run.run_dir / "final_eval.json").read_text()) for run in (resumed, full)]
+    assert [(f["successes"], f["lengths"]) for f in finals[:1]] == [(f["successes"], f["lengths"]) for f in finals[1:]]
+    from safetensors.torch import load_file
+
+    actors = [load_file(str(run.run_dir / "policy/actor.safetensors")) for run in (resumed, full)]
+    assert all(torch.equal(actors[0][k], actors[1][k]) for k in actors[1]) and actors[0].keys() == actors[1].keys()
+
+
+# where each interruption strikes: the n-th call of an agent or run method, in a phase
+INTERRUPTIONS = {
+    "collect": ("run", "run_episode", lambda run, n: n == 2),  # the second collection episode: no checkpoint yet
+    "warmup": ("agent", "warmup_actor_update", lambda run, n: run.counters.phase == "warmup" and n >= 2),
+    "online": ("agent", "actor_update", lambda run, n: n == 12),  # inside the third online episode's updates
+}
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tiny_base, door_unlock_demo, tmp_path_factory):
+    """The finished uninterrupted run of each agent, by algorithm (made once for the module)."""
+    made = {}
+
+    def run_of(algorithm):
+        if algorithm not in made:
+            run = make_run(tiny_base, door_unlock_demo, tmp_path_factory.mktemp(algorithm) / "full",
+                           agent_config(algorithm, checkpoint_every=10), seed=3)
+            run.train()
+            made[algorithm] = run
+        return made[algorithm]
+
+    return run_of
+
+
+@pytest.mark.parametrize("algorithm, where", [(a, w) for a in ("midas", "dice-rl", "dsrl") for w in INTERRUPTIONS
+                                              if (a, w) != ("dsrl", "warmup")])  # DSRL has no offline warmup
+def test_every_agent_resumes_an_interrupted_run_to_the_state_of_an_uninterrupted_one(
+        algorithm, where, uninterrupted, tiny_base, door_unlock_demo, tmp_path):
+    full = uninterrupted(algorithm)
+    config = agent_config(algorithm, checkpoint_every=10)
+    split = make_run(tiny_base, door_unlock_demo, tmp_path / "split", config, seed=3)
+    owner, method, when = INTERRUPTIONS[where]
+    die_on(split if owner == "run" else split.agent, method, lambda n: when(split, n))
+    with pytest.raises(Interrupted):
+        split.train()
+    assert not (tmp_path / "split/final_eval.json").exists()
+    resumed = make_run(tiny_base, door_unlock_demo, tmp_path / "split", config, seed=3)
+    if where == "online":  # resumed from the checkpoint at 10 online chunks, before the evaluation logged there
+        assert resumed.counters.online_env_steps == 10 and resumed.counters.phase == "online"
+    resumed.train()
+    assert_same_run(resumed, full)
+
+
+TINY_FBC = FilteredBCConfig(rounds=2, rollouts_per_round=2, steps_per_round=4, batch_size=4, eval_every_rounds=1)
+
+
+def fbc_config():
+    """Filtered BC at a tiny size: 2 rounds of 2 rollouts of at most 50 steps and 4 Stage I steps (a checkpoint after
+    2), evaluations of 2 episodes."""
+    cpu = get_preset("cpu")
+    return dataclasses.replace(cpu, env=EnvConfig(max_episode_steps=50), filtered_bc=TINY_FBC,
+                               stage1=dataclasses.replace(cpu.stage1, train=dataclasses.replace(cpu.stage1.train,
+                                                                                                checkpoint_every=2)),
+                               stage2=dataclasses.replace(cpu.stage2, curve_eval_episodes=2, eval_episodes=2))
+
+
+def succeeding_rollouts(patch, demo, die_at_evaluation=None):
+    """Real rollouts and evaluations, except that each round's last rollout is the demonstration (under the round's
+    seed), so that every round keeps a success; the ``die_at_evaluation``-th evaluation is interrupted."""
+    from midas.algos import filtered_bc
+
+    real, evaluations = filtered_bc.evaluate, []
+
+    def evaluate(policy, task, episodes, reset, seed, env_config=None, quiet=False, record=None):
+        if record is None:
+            evaluations.append(seed)
+            if len(evaluations) == die_at_evaluation:
+                raise Interrupted("evaluation")
+        result = real(policy, task, episodes, reset, seed, env_config=env_config, quiet=quiet, record=record)
+        if record is not None:
+            record[-1] = dataclasses.replace(demo, seed=seed, source="rollout")
+        return result
+
+    patch.setattr(filtered_bc, "evaluate", evaluate)
+
+
+def filtered_bc_run(stage1, demo, run_dir):
+    from midas.algos.filtered_bc import FilteredBCRun
+
+    return FilteredBCRun(stage1, demo.task, FixedReset(tuple(demo.config)), [demo], fbc_config(), run_dir, seed=1,
+                         quiet=True)
+
+
+@pytest.fixture(scope="module")
+def uninterrupted_filtered_bc(tiny_stage1, door_unlock_demo, tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("fbc") / "full"
+    with pytest.MonkeyPatch.context() as patch:
+        succeeding_rollouts(patch, door_unlock_demo)
+        filtered_bc_run(tiny_stage1, door_unlock_demo, run_dir).train()
+    return run_dir
+
+
+def interrupt_filtered_bc(patch, where: str, demo) -> None:
+    """Where a Filtered BC run is killed, all in its second (last) round unless said otherwise."""
+    from midas.algos import filtered_bc
+
+    if where == "evaluation":  # the curve evaluation after the first round (the initial one is the first)
+        succeeding_rollouts(patch, demo, die_at_evaluation=2)
+        return
+    succeeding_rollouts(patch, demo)
+    if where == "training":  # Stage I of round 1, just after its checkpoint at step 2
+        save = filtered_bc.FlowTrainer._save
+
+        def dying_save(trainer):
+            save(trainer)
+            if trainer.run_dir.name == "round-1" and trainer.step == 2:
+                raise Interrupted(where)
+
+        patch.setattr(filtered_bc.FlowTrainer, "_save", dying_save)
+    elif where in ("before commit", "after commit"):  # round 1's policy written, its state.json not yet / just so
+        real_save, real_json = filtered_bc.save_stage1_policy, filtered_bc.atomic_write_json
+
+        def dying_save(policy, meta, folder):
+            real_save(policy, meta, folder)
+            if where == "before commit" and meta["filtered_bc_round"] == 2:
+                raise Interrupted(where)
+
+        def dying_json(path, data):
+            real_json(path, data)
+            if where == "after commit" and path.name == "state.json" and data["round"] == 2:
+                raise Interrupted(where)
+
+        patch.setattr(filtered_bc, "save_stage1_policy", dying_save)
+        patch.setattr(filtered_bc, "atomic_write_json", dying_json)
+
+
+@pytest.mark.parametrize("where", ["training", "evaluation", "before commit", "after commit"])
+def test_filtered_bc_resumes_an_interrupted_run_to_the_state_of_an_uninterrupted_one(
+        where, uninterrupted_filtered_bc, tiny_stage1, door_unlock_demo, tmp_path):
+    from safetensors.torch import load_file
+
+    from midas.algos.stage1 import ADAPTER_FILE
+    from midas.data.episodes import read_episodes
+
+    full, split = uninterrupted_filtered_bc, tmp_path / "split"
+    with pytest.MonkeyPatch.context() as patch:
+        interrupt_filtered_bc(patch, where, door_unlock_demo)
+        with pytest.raises(Interrupted):
+            filtered_bc_run(tiny_stage1, door_unlock_demo, split).train()
+    with pytest.MonkeyPatch.context() as patch:
+        succeeding_rollouts(patch, door_unlock_demo)
+        filtered_bc_run(tiny_stage1, door_unlock_demo, split).train()
+    ours, theirs = (load_file(str(run / "policy" / ADAPTER_FILE)) for run in (split, full))
+    assert ours.keys() == theirs.keys() and all(torch.equal(ours[k], theirs[k]) for k in theirs)
+    seeds = [[ep.seed for ep in read_episodes(run / "successes")] for run in (split, full)]
+    assert seeds[0] == seeds[1] and len(seeds[0]) == 2  # one success kept per round
+    state = lambda run: {k: v for k, v in json.loads((run / "state.json").read_text()).items()  # noqa: E731
+                         if k != "wall_seconds"}
+    assert state(split) == state(full)
+    assert rows(split) == rows(full)
+    finals = [json.loads((run / "final_eval.json").read_text()) for run in (split, full)]
+    assert (finals[0]["successes"], finals[0]["lengths"]) == (finals[1]["successes"], finals[1]["lengths"])
+    assert sorted(p.name for p in split.iterdir() if p.name.startswith("round-")) == []  # no training folder left
+
+
+def test_filtered_bc_policy_keeps_a_base_named_relative_to_the_working_directory(tiny_base, door_unlock_demo, tmp_path,
+                                                                                 monkeypatch):
+    import shutil
+
+    from midas.algos.stage1 import train_stage1
+    from midas.evaluation import EVAL_SEED_OFFSET, evaluate
+    from midas.policies.loading import load_policy
+    from tests.test_stage1 import TINY as TINY_STAGE1
+
+    shutil.copytree(tiny_base, tmp_path / "generalist")
+    monkeypatch.chdir(tmp_path)  # midas bc --base generalist: its config.json names the base as given, "generalist"
+    train_stage1(Path("generalist"), [door_unlock_demo], TINY_STAGE1, Path("bc"), seed=0, quiet=True)
+    config = dataclasses.replace(fbc_config(), filtered_bc=dataclasses.replace(TINY_FBC, rounds=1))
+    from midas.algos.filtered_bc import FilteredBCRun
+
+    run = FilteredBCRun(Path("bc"), door_unlock_demo.task, FixedReset(tuple(door_unlock_demo.config)),
+                        [door_unlock_demo], config, Path("fbc"), seed=1, quiet=True)
+    final = run.train()
+    meta = json.loads((tmp_path / "fbc/policy/config.json").read_text())
+    assert meta["base"] == str((tmp_path / "generalist").resolve())
+    policy = load_policy(tmp_path / "fbc")  # a filtered-bc run folder: its policy/, not the run's config.json
+    again = evaluate(policy, door_unlock_demo.task, 2, FixedReset(tuple(door_unlock_demo.config)),
+                     seed=EVAL_SEED_OFFSET + 1, env_config=config.env, quiet=True)
+    assert (again.successes, again.lengths) == (final["successes"], final["lengths"])

@@ -9,6 +9,10 @@ Run folder (resumable by round): ``config.json``, ``metrics.jsonl``, ``learning_
 current Stage I policy), ``successes/`` (the kept rollouts, a midas dataset), ``state.json``, ``final_eval.json``.
 config.json, the policy's config.json and final_eval.json carry the ``provenance`` of the invocation that wrote them
 (config.json lists each resume's under ``resumed``).
+
+A round is committed by state.json (its counters and the number of metrics lines logged by then); until then its
+Stage I training (``round-R/``, resumable), its rows and its policy (``round-R/policy``, moved to ``policy/`` after
+the commit) may be redone, so that an interrupted run resumes to the state of an uninterrupted one.
 """
 
 from __future__ import annotations
@@ -23,14 +27,14 @@ from typing import Any
 from tqdm import tqdm
 
 from midas.algos.online import plot_learning_curve
-from midas.algos.stage1 import load_stage1, make_trainable, save_stage1_policy
+from midas.algos.stage1 import load_stage1, make_trainable, save_stage1_policy, stage1_base
 from midas.config import Config, FlowTrainConfig
 from midas.data.episodes import Episode, read_episodes, write_episodes
 from midas.envs.resets import ResetDistribution
 from midas.errors import MidasError
 from midas.evaluation import EVAL_SEED_OFFSET, evaluate
 from midas.flow_training import ChunkDataset, FlowTrainer
-from midas.io import atomic_write_json
+from midas.io import atomic_directory, atomic_write_json, keep_lines
 from midas.provenance import capture, finish, record_resume
 
 COLLECT_SEED_OFFSET = 10_000  # round r collects with seed 10,000 (r + 1) + run seed: never an evaluation seed
@@ -73,9 +77,14 @@ class FilteredBCRun:
                                       "wall_seconds": 0.0}
         if self.state_path.exists():
             self.state = {"wall_seconds": 0.0, **json.loads(self.state_path.read_text())}
+            if "metrics_lines" in self.state:  # drop the rows of a round that was not committed (none kept it before)
+                keep_lines(self.run_dir / "metrics.jsonl", self.state["metrics_lines"])
+            if self.state["round"] > 0:
+                self._publish(self.state["round"] - 1)
             record_resume(self.run_dir / "config.json", self.provenance)
-        else:
+        else:  # a new run, or one interrupted in its first round: it starts over, and so does its log
             self.run_dir.mkdir(parents=True, exist_ok=True)
+            keep_lines(self.run_dir / "metrics.jsonl", 0)
             atomic_write_json(self.run_dir / "config.json", {"task": task, "seed": seed, "reset": reset.describe(),
                                                             "demos": len(demos), "config": config.to_dict(),
                                                             "provenance": self.provenance})
@@ -116,10 +125,11 @@ class FilteredBCRun:
         return self.final_evaluation()
 
     def run_round(self) -> None:
-        """Collect, filter, retrain; the round counts only once its policy is written (a crash redoes the round)."""
+        """Collect, filter, retrain, evaluate when due, then commit (state.json) and publish the policy; a round
+        interrupted before its commit is redone from its start (its Stage I steps resume from ``round-R/``)."""
         f, r = self.config.filtered_bc, self.state["round"]
         policy = load_stage1(self.policy_folder())
-        if r == 0 and not (self.run_dir / "metrics.jsonl").exists():
+        if r == 0:
             self._log({"phase": "eval", **_curve_point(self._evaluate(policy, self.config.stage2.curve_eval_episodes))})
         rollouts: list[Episode] = []
         evaluate(policy, self.task, f.rollouts_per_round, self.reset, seed=COLLECT_SEED_OFFSET * (r + 1) + self.seed,
@@ -133,23 +143,33 @@ class FilteredBCRun:
         trainer.use_final_weights()
         policy.eval()
         meta = json.loads((self.policy_folder() / "config.json").read_text())
-        if r == 0 and meta.get("base") not in (None, "default") and not Path(meta["base"]).is_absolute():
-            meta["base"] = str((self.stage1_folder / meta["base"]).resolve())
+        if r == 0 and meta.get("base") not in (None, "default"):  # the copy lives elsewhere: name the base absolutely
+            meta["base"] = str(stage1_base(self.stage1_folder, meta).resolve())
         meta.update({"filtered_bc_round": r + 1, "demonstrations": len(self.demos) + len(kept),
                      "steps": meta.get("steps", 0) + trainer.step, "provenance": finish(self.provenance)})
-        if kept:
-            write_episodes(self.run_dir / "successes", kept, overwrite=True)
-        save_stage1_policy(policy, meta, self.run_dir / "policy")
         self.state.update(round=r + 1, env_steps=self.state["env_steps"] + sum(-(-ep.length // policy.chunk_size)
                                                                                  for ep in rollouts),
                           primitive_steps=self.state["primitive_steps"] + sum(ep.length for ep in rollouts),
                           episodes=self.state["episodes"] + len(rollouts), kept=len(kept))
-        self.state["wall_seconds"], self._clock = self.wall_seconds(), time.monotonic()
         self._log({"phase": "round", "round_successes": sum(ep.success for ep in rollouts), "kept": len(kept)})
-        atomic_write_json(self.state_path, self.state)
-        shutil.rmtree(train_dir, ignore_errors=True)
         if (r + 1) % f.eval_every_rounds == 0 or r + 1 == f.rounds:
             self._log({"phase": "eval", **_curve_point(self._evaluate(policy, self.config.stage2.curve_eval_episodes))})
+        if kept:
+            write_episodes(self.run_dir / "successes", kept, overwrite=True)  # read back up to the committed count
+        save_stage1_policy(policy, meta, train_dir / "policy")
+        self.state["wall_seconds"], self._clock = self.wall_seconds(), time.monotonic()
+        self.state["metrics_lines"] = len((self.run_dir / "metrics.jsonl").read_text().splitlines())
+        atomic_write_json(self.state_path, self.state)  # the commit
+        self._publish(r)
+
+    def _publish(self, r: int) -> None:
+        """Make committed round ``r``'s policy the run's ``policy/`` and drop its training folder (again on resume, if
+        the run was interrupted in between)."""
+        done = self.run_dir / f"round-{r}" / "policy"
+        if done.exists():
+            with atomic_directory(self.run_dir / "policy", overwrite=True) as tmp:
+                shutil.copytree(done, tmp, dirs_exist_ok=True)
+        shutil.rmtree(self.run_dir / f"round-{r}", ignore_errors=True)
 
     def final_evaluation(self) -> dict[str, Any]:
         path = self.run_dir / "final_eval.json"

@@ -133,20 +133,22 @@ def train_from_scratch(episodes: list[Episode], config: StageIConfig, out: str |
     return policy
 
 
+def stage1_base(folder: Path, meta: dict[str, Any]) -> Path:
+    """The base checkpoint a Stage I policy's config.json names: the shipped generalist ("default"), or the path
+    midas bc was given, relative to the working directory it ran in, else to the policy folder."""
+    if meta["base"] == "default":
+        return DEFAULT_GENERALIST
+    base = Path(meta["base"])
+    return folder / base if not base.is_absolute() and not base.exists() else base
+
+
 def load_stage1(folder: str | Path, base_override: str | Path | None = None) -> GeneralistPolicy:
     """pi_base^K: the base checkpoint with the saved adapters and head; refuses a base whose weights differ."""
     folder = Path(folder)
     meta: dict[str, Any] = json.loads((folder / "config.json").read_text())
     if meta.get("format_version") != FORMAT_VERSION:
         raise MidasError(f"{str(folder)!r} is a Stage I policy of format {meta.get('format_version')!r}: expected {FORMAT_VERSION}.")
-    if base_override is not None:
-        base = Path(base_override)
-    elif meta["base"] == "default":
-        base = DEFAULT_GENERALIST
-    else:
-        base = Path(meta["base"])
-        if not base.is_absolute() and not base.exists():
-            base = folder / base
+    base = Path(base_override) if base_override is not None else stage1_base(folder, meta)
     policy = GeneralistPolicy.load(base)
     if file_sha256(base / "model.safetensors") != meta["base_sha256"]:
         raise MidasError(f"The base checkpoint {str(base)!r} is not the one {str(folder)!r} was trained on:"
