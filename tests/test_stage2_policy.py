@@ -128,6 +128,12 @@ def test_a_base_that_moved_or_changed_is_refused(copy, tmp_path):
                                f" {str(copy / 'run/policy')!r} was trained on: expected weights with fingerprint")
 
 
+def test_an_unfinished_run_is_not_a_policy(copy):
+    shutil.rmtree(copy / "run/policy")  # as before the run finished: only the run's own config.json
+    refused_load(copy / "run", f"{str(copy / 'run/config.json')!r} names no policy type: expected a policy folder, or"
+                               " a run folder of midas pretrain, bc, rl, adapt or filtered-bc that has finished.")
+
+
 def test_a_stage2_policy_is_not_a_base(finished, door_unlock_demos, tmp_path, capsys):
     root, _ = finished
     refused(["rl", "--task", "door-unlock", "--demos", str(door_unlock_demos), "--base", str(root / "run"),
