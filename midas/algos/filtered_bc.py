@@ -77,7 +77,7 @@ class FilteredBCRun:
                                       "wall_seconds": 0.0}
         if self.state_path.exists():
             self.state = {"wall_seconds": 0.0, **json.loads(self.state_path.read_text())}
-            if "metrics_lines" in self.state:  # drop the rows of a round that was not committed (none kept it before)
+            if "metrics_lines" in self.state:  # drop the rows of an uncommitted round (older runs kept no count)
                 keep_lines(self.run_dir / "metrics.jsonl", self.state["metrics_lines"])
             if self.state["round"] > 0:
                 self._publish(self.state["round"] - 1)
