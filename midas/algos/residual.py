@@ -31,46 +31,31 @@ from midas.rl.networks import CriticEnsemble, ResidualActor, polyak_update
 DISTILLATION_TARGETS = ("best", "elites")
 ONLINE_ACTIONS = ("mean", "sample")
 WARMUP_ACTOR_TARGETS = ("executed", "base")
+CHOICES = {"distillation": DISTILLATION_LOSSES, "target_reduction": TARGET_REDUCTIONS,
+           "distillation_target": DISTILLATION_TARGETS, "precision": PRECISIONS, "online_action": ONLINE_ACTIONS,
+           "warmup_actor_target": WARMUP_ACTOR_TARGETS}
+"""The StageIIConfig fields that name one of a few choices, and those choices."""
+AT_LEAST_ZERO = {
+    "residual_scale": "0 (predict the executed chunk) or a positive scale (additive residual)",
+    "collect_noise_std": "a std >= 0", "base_proposal_noise_std": "a std >= 0",
+    "parl_candidate_noise_std": "a std >= 0", "exploration_std": "a std >= 0",
+    "trust_region": "0 (off) or a radius > 0",
+    "demo_warmup_passes": "0 (off) or a positive number of passes over the demonstrations",
+    "demo_chunk_stride": "0 (consecutive chunks) or a stride >= 1 in primitive steps",
+}
+"""The StageIIConfig fields that must not be negative, and what they may be."""
 
 
 class ResidualAgent(ResidualActorCritic):
     def __init__(self, embed_dim: int, chunk_shape: tuple[int, int], config: StageIIConfig, gamma: float = 0.999):
-        if config.distillation not in DISTILLATION_LOSSES:
-            raise MidasError(f"stage2.distillation is {config.distillation!r}: expected one of {DISTILLATION_LOSSES}.")
-        if config.target_reduction not in TARGET_REDUCTIONS:
-            raise MidasError(f"stage2.target_reduction is {config.target_reduction!r}: expected one of"
-                             f" {TARGET_REDUCTIONS}.")
-        if config.residual_scale < 0:
-            raise MidasError(f"stage2.residual_scale is {config.residual_scale}: expected 0 (predict the executed chunk)"
-                             " or a positive scale (additive residual).")
+        for name, allowed in CHOICES.items():
+            if getattr(config, name) not in allowed:
+                raise MidasError(f"stage2.{name} is {getattr(config, name)!r}: expected one of {allowed}.")
+        for name, expected in AT_LEAST_ZERO.items():
+            if getattr(config, name) < 0:
+                raise MidasError(f"stage2.{name} is {getattr(config, name)}: expected {expected}.")
         if config.residual_scale and config.distillation == "nll":
             raise MidasError("stage2.distillation=nll needs the executed-chunk actor: expected stage2.residual_scale=0.")
-        if config.collect_noise_std < 0:
-            raise MidasError(f"stage2.collect_noise_std is {config.collect_noise_std}: expected a std >= 0.")
-        if config.distillation_target not in DISTILLATION_TARGETS:
-            raise MidasError(f"stage2.distillation_target is {config.distillation_target!r}: expected one of"
-                             f" {DISTILLATION_TARGETS}.")
-        if config.precision not in PRECISIONS:
-            raise MidasError(f"stage2.precision is {config.precision!r}: expected one of {PRECISIONS}.")
-        if config.online_action not in ONLINE_ACTIONS:
-            raise MidasError(f"stage2.online_action is {config.online_action!r}: expected one of {ONLINE_ACTIONS}.")
-        if config.base_proposal_noise_std < 0:
-            raise MidasError(f"stage2.base_proposal_noise_std is {config.base_proposal_noise_std}: expected a std >= 0.")
-        if config.parl_candidate_noise_std < 0:
-            raise MidasError(f"stage2.parl_candidate_noise_std is {config.parl_candidate_noise_std}: expected a std >= 0.")
-        if config.exploration_std < 0:
-            raise MidasError(f"stage2.exploration_std is {config.exploration_std}: expected a std >= 0.")
-        if config.trust_region < 0:
-            raise MidasError(f"stage2.trust_region is {config.trust_region}: expected 0 (off) or a radius > 0.")
-        if config.warmup_actor_target not in WARMUP_ACTOR_TARGETS:
-            raise MidasError(f"stage2.warmup_actor_target is {config.warmup_actor_target!r}: expected one of"
-                             f" {WARMUP_ACTOR_TARGETS}.")
-        if config.demo_warmup_passes < 0:
-            raise MidasError(f"stage2.demo_warmup_passes is {config.demo_warmup_passes}: expected 0 (off) or a positive"
-                             " number of passes over the demonstrations.")
-        if config.demo_chunk_stride < 0:
-            raise MidasError(f"stage2.demo_chunk_stride is {config.demo_chunk_stride}: expected 0 (consecutive chunks)"
-                             " or a stride >= 1 in primitive steps.")
         ranked = config.candidates + config.parl_base_candidate  # PA-RL's top-M is taken among these
         if config.elites > ranked:
             raise MidasError(f"stage2.elites is {config.elites}: expected at most the {ranked} ranked PA-RL candidates"
