@@ -218,18 +218,8 @@ class Stage2Run:
                 self.counters.phase = "warmup"
                 self._save()
             if self.counters.phase == "warmup":
-                critic, actor = {}, {}
-                with tqdm(total=plan.warmup_steps, initial=self.counters.warmup_step, desc="offline warmup",
-                          unit="step", disable=self.quiet) as bar:
-                    while self.counters.warmup_step < plan.warmup_steps:
-                        for _ in range(plan.warmup_updates):
-                            critic = self.agent.critic_update(self._batch())
-                            actor = self.agent.warmup_actor_update(self._batch(self.agent.warmup_actor_source))
-                        self.counters.warmup_step += 1
-                        bar.update(1)
-                        if self.counters.warmup_step % 500 == 0 or self.counters.warmup_step == plan.warmup_steps:
-                            self._log({"phase": "warmup", "warmup_step": self.counters.warmup_step, **critic, **actor})
-                            self._save()
+                self._warmup("warmup", plan.warmup_steps, plan.warmup_updates, "mixed",
+                             self.agent.warmup_actor_source, "offline warmup")
                 self.counters.phase = "online"
                 self._save()
             if self.counters.phase == "online":
@@ -266,18 +256,24 @@ class Stage2Run:
         """The release's demo BC warmup: before any rollout, ``demo_warmup_passes`` x (demo transitions) steps of
         ``warmup_updates`` critic and actor warmup updates on B_succ, which holds the demonstrations alone then."""
         total = plan.demo_warmup_passes * len(self.replay.success)
+        self._warmup("demo-warmup", total, plan.warmup_updates, "success", "success", "demo warmup")
+
+    def _warmup(self, phase: str, total: int, updates: int, critic_source: str, actor_source: str,
+                desc: str) -> None:
+        """``total`` steps of ``updates`` critic TD and actor warmup updates, counted in ``Counters.<phase>_step``
+        (resumable: logged and checkpointed every 500 steps and at the end)."""
+        counter = f"{phase.replace('-', '_')}_step"
         critic, actor = {}, {}
-        with tqdm(total=total, initial=self.counters.demo_warmup_step, desc="demo warmup", unit="step",
+        with tqdm(total=total, initial=getattr(self.counters, counter), desc=desc, unit="step",
                   disable=self.quiet or not total) as bar:
-            while self.counters.demo_warmup_step < total:
-                for _ in range(plan.warmup_updates):
-                    critic = self.agent.critic_update(self._batch("success"))
-                    actor = self.agent.warmup_actor_update(self._batch("success"))
-                self.counters.demo_warmup_step += 1
+            while (step := getattr(self.counters, counter)) < total:
+                for _ in range(updates):
+                    critic = self.agent.critic_update(self._batch(critic_source))
+                    actor = self.agent.warmup_actor_update(self._batch(actor_source))
+                setattr(self.counters, counter, step + 1)
                 bar.update(1)
-                if self.counters.demo_warmup_step % 500 == 0 or self.counters.demo_warmup_step == total:
-                    self._log({"phase": "demo-warmup", "demo_warmup_step": self.counters.demo_warmup_step,
-                               **critic, **actor})
+                if (step + 1) % 500 == 0 or step + 1 == total:
+                    self._log({"phase": phase, counter: step + 1, **critic, **actor})
                     self._save()
 
     def _owed(self, name: str, per_step: float) -> int:
