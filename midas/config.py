@@ -165,7 +165,14 @@ class StageIIConfig:
     parl_steps: int = 30
     """PA-RL gradient-ascent steps on Q (PARL table: 30)."""
     parl_step_size: float = 1e-3
-    """PA-RL step size (PARL table: 1e-3)."""
+    """PA-RL step size (PARL table: 1e-3): the gradient's multiplier with ``parl_ascent="gradient"``, the L2 length of
+    each step with "normalized"."""
+    parl_ascent: str = "gradient"
+    """PA-RL's ascent step: "gradient", a <- a + eta * grad_a Q (eq. parl_refine and the release), or "normalized",
+    a <- a + eta * g / ||g|| over the flattened chunk (not in the paper or the release). Here the critics' action
+    gradient is small (L2 0.14 over a 40-value chunk at the base chunks of a box-close seed 2 run after 3,000 online
+    chunks), so 10 steps of 1e-3 move a chunk by 0.0014 and raise its Q by 0.001: PA-RL selects, it does not refine
+    (results/stage2-ascent/README.md)."""
     parl_base_candidate: bool = True
     """Add the clipped base chunk clip(a_base, -1, 1) to the N candidates (N + 1 ranked, refined if among the top M), so
     that the target can always fall back to the data's chunk. Not in the text (Algorithm 1: N candidates from pi_res);

@@ -145,7 +145,7 @@ def test_exploration_noise_stays_inside_the_trust_region():
 
 
 @pytest.mark.parametrize("field,value", [("distillation_target", "worst"), ("online_action", "greedy"),
-                                         ("exploration_std", -0.1)])
+                                         ("exploration_std", -0.1), ("parl_ascent", "adam")])
 def test_bad_release_option_values_are_refused(field, value):
     with pytest.raises(MidasError, match=f"stage2.{field}"):
         tiny_agent(**{field: value})

@@ -103,6 +103,26 @@ def test_refinement_raises_elite_q_and_distillation_moves_the_actor_toward_them(
     assert distance() < 0.8 * start
 
 
+def test_normalized_ascent_moves_each_chunk_by_the_step_length_whatever_the_q_scale():
+    """A critic whose action gradient is tiny: the paper's gradient step hardly moves the chunk, the normalized one
+    moves every chunk by step_size in L2 per step (inside the box) and still raises its Q."""
+    torch.manual_seed(0)
+    critics = CriticEnsemble(6, 8, num_critics=3, bottleneck_dim=8, hidden=(32, 32))
+    with torch.no_grad():
+        critics.weights[-1].mul_(1e-3)  # a flat Q: |grad_a Q| ~ 1e-3 of the default
+    embedding, candidates = torch.randn(5, 6), torch.rand(5, 4, 8) * 0.5 - 0.25
+    plain, _, _ = refine_elites(critics, embedding, candidates, elites=4, steps=1, step_size=0.05)
+    normalized, q_before, q_after = refine_elites(critics, embedding, candidates, elites=4, steps=1, step_size=0.05,
+                                                  ascent="normalized")
+    with torch.no_grad():
+        top = critics(embedding, candidates).mean(0).topk(4, dim=1).indices  # elites come back in Q order
+    start = candidates.gather(1, top[..., None].expand(-1, -1, 8))
+    moved = (normalized - start).norm(dim=-1)
+    torch.testing.assert_close(moved, torch.full_like(moved, 0.05), atol=1e-5, rtol=0)
+    assert (q_after > q_before).all()
+    assert (plain - start).norm(dim=-1).max() < 1e-3
+
+
 def test_unknown_distillation_loss_is_refused():
     actor = ResidualActor(6, 8, bottleneck_dim=8, hidden=(32, 32, 32))
     with pytest.raises(ValueError, match="distillation"):

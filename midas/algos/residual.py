@@ -14,6 +14,7 @@ from midas.algos.agent import ResidualActorCritic, Schedule
 from midas.config import StageIIConfig
 from midas.errors import MidasError
 from midas.rl.losses import (
+    ASCENTS,
     DISTILLATION_LOSSES,
     PRECISIONS,
     TARGET_REDUCTIONS,
@@ -31,7 +32,7 @@ from midas.rl.networks import CriticEnsemble, ResidualActor, polyak_update
 DISTILLATION_TARGETS = ("best", "elites")
 ONLINE_ACTIONS = ("mean", "sample")
 WARMUP_ACTOR_TARGETS = ("executed", "base")
-CHOICES = {"distillation": DISTILLATION_LOSSES, "target_reduction": TARGET_REDUCTIONS,
+CHOICES = {"parl_ascent": ASCENTS, "distillation": DISTILLATION_LOSSES, "target_reduction": TARGET_REDUCTIONS,
            "distillation_target": DISTILLATION_TARGETS, "precision": PRECISIONS, "online_action": ONLINE_ACTIONS,
            "warmup_actor_target": WARMUP_ACTOR_TARGETS}
 """The StageIIConfig fields that name one of a few choices, and those choices."""
@@ -145,7 +146,8 @@ class ResidualAgent(ResidualActorCritic):
         box = self.trust_box(batch["base_chunk"]) if self.trust_radius is not None else (None, None)
         # The distillation regresses the actor's unprojected mean onto the in-box elites, so it is pulled inside.
         refined, q_before, q_after = refine_elites(self.critics, batch["embedding"], candidates, c.elites,
-                                                   c.parl_steps, c.parl_step_size, *box, precision=c.precision)
+                                                   c.parl_steps, c.parl_step_size, *box, precision=c.precision,
+                                                   ascent=c.parl_ascent)
         target = best_refined(refined, q_after) if c.distillation_target == "best" else refined
         loss = distillation_loss(self.actor, batch["embedding"], batch["base_chunk"], target, c.distillation,
                                  c.learn_std)

@@ -77,11 +77,14 @@ def matmul_precision(precision: str):
 
 def refine_elites(critics: CriticEnsemble, embedding: torch.Tensor, candidates: torch.Tensor, elites: int,
                   steps: int, step_size: float, low: torch.Tensor | None = None,
-                  high: torch.Tensor | None = None, precision: str = "fp32"
+                  high: torch.Tensor | None = None, precision: str = "fp32", ascent: str = "gradient"
                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """PA-RL's action optimisation: keep the top-M of the K candidates by mean ensemble Q, then ``steps`` of
-    gradient ascent on the mean Q with ``step_size``, kept inside the action box [-1, 1] or inside [low, high]
-    (tensors broadcastable to [B, M, A']: a trust region around the base chunk).
+    gradient ascent on the mean Q, kept inside the action box [-1, 1] or inside [low, high] (tensors broadcastable to
+    [B, M, A']: a trust region around the base chunk).
+
+    ``ascent="gradient"``: a <- a + step_size * grad_a Q (eq. parl_refine). ``"normalized"``: each chunk moves
+    ``step_size`` in L2 along its gradient's direction, a <- a + step_size * g / ||g||, whatever Q's scale.
 
     The critics' state features are computed once and shared by the ranking, every ascent step and the final
     scoring; with ``precision="bf16"`` their matmuls run in bfloat16 while the actions and their updates stay float32.
@@ -104,7 +107,10 @@ def refine_elites(critics: CriticEnsemble, embedding: torch.Tensor, candidates: 
         for _ in range(steps):
             actions.requires_grad_(True)
             (grad,) = torch.autograd.grad(mean_q(actions).sum(), actions)
-            actions = (actions.detach() + step_size * grad.float()).clamp(-1.0 if low is None else low,
+            grad = grad.float()
+            if ascent == "normalized":
+                grad = grad / grad.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+            actions = (actions.detach() + step_size * grad).clamp(-1.0 if low is None else low,
                                                                           1.0 if high is None else high)
         with torch.no_grad():
             q_after = mean_q(actions)
@@ -114,6 +120,7 @@ def refine_elites(critics: CriticEnsemble, embedding: torch.Tensor, candidates: 
     return actions.detach(), q_before, q_after
 
 
+ASCENTS = ("gradient", "normalized")
 DISTILLATION_LOSSES = ("mse", "nll")
 
 
