@@ -139,6 +139,11 @@ class StageIIConfig:
     """VLM embedding bottleneck dim (PARL table: 200)."""
     hidden: tuple[int, ...] = (512, 512, 512)
     """Hidden dimensions of actor and critics (PARL table: (512, 512, 512))."""
+    proprio_state: bool = False
+    """The learners (MiDAS's actor and critics, and the baselines' on the same loop) also see the robot's
+    proprioceptive state (Meta-World: hand position and gripper opening), appended after the embedding's bottleneck.
+    The text names only the mean-pooled embedding and the base chunk as inputs; the authors' release adds the robot
+    state (``add_states=1``). A loop setting, so that every method of a table sees the same state."""
     critic_layer_norm: bool = True
     """LayerNorm after each hidden layer of the critics. The paper's text says "3-layer MLP ... ReLU" and is silent on
     normalisation; the authors' release uses LayerNorm before each ReLU (``use_layer_norm=True``), so the paper preset

@@ -208,3 +208,28 @@ def test_parl_candidate_noise_spreads_the_candidates_of_a_collapsed_actor(noise,
     spread = seen["candidates"].std(dim=1).mean().item()  # across the N candidates of a state
     assert spread < 0.01 if noise == 0 else 0.07 < spread < 0.13
     assert seen["candidates"].abs().max() <= 1.0
+
+
+def test_proprio_state_joins_the_learners_state_after_the_bottleneck():
+    """With proprio_state the embedding carries the hand position and gripper opening at its end; the actor's and the
+    critics' bottlenecks leave those values as they are, so the Q values depend on them directly."""
+    from midas.algos.agent import make_agent, proprio_dim
+    from midas.config import apply_overrides
+    from midas.rl.networks import Bottleneck
+
+    bottleneck = Bottleneck(10, 6, passthrough=4)
+    x = torch.randn(3, 10)
+    out = bottleneck(x)
+    assert out.shape == (3, 10) and torch.equal(out[:, -4:], x[:, -4:])
+    assert bottleneck.linear.in_features == 6  # the projection sees the embedding only
+    config = apply_overrides(get_preset("cpu"), ["stage2.proprio_state=true"])
+    assert proprio_dim(config) == 4
+    for algorithm in ("midas", "dice-rl", "dsrl"):
+        agent = make_agent(apply_overrides(config, [f"stage2.algorithm={algorithm}"]), EMBED, CHUNK)
+        state = torch.randn(2, EMBED + 4)
+        moved = state.clone()
+        moved[:, -4:] += 0.5
+        chunk = torch.zeros(2, 1, CHUNK[0] * CHUNK[1])
+        context = torch.zeros(2, CHUNK[0] * CHUNK[1]) if algorithm == "dice-rl" else None
+        with torch.no_grad():
+            assert not torch.allclose(agent.critics(state, chunk, context), agent.critics(moved, chunk, context))

@@ -20,9 +20,10 @@ from tests.test_baselines import agent_config
 from tests.test_inputs import refused
 from tests.test_stage2 import make_run
 
-# each agent's tiny run, and the base it sits on (a copy in the run's tree, so that it can be moved or changed)
-RUNS = {"midas": ("generalist", dict(trust_region=0.05)),  # acting depends on the config section: the trust region
-        "dice-rl": ("stage1", {}), "dsrl": ("generalist", {})}
+# each agent's tiny run, and the base it sits on (a copy in the run's tree, so that it can be moved or changed);
+# acting depends on the config: MiDAS's trust region, DICE-RL's state with the proprioceptive values
+RUNS = {"midas": ("generalist", dict(trust_region=0.05)), "dice-rl": ("stage1", dict(proprio_state=True)),
+        "dsrl": ("generalist", {})}
 
 
 @pytest.fixture(scope="module", params=sorted(RUNS))
@@ -49,6 +50,7 @@ def test_a_finished_run_is_a_policy_that_reproduces_its_final_evaluation(finishe
     assert meta["base"] == "../../base" and meta["chunk_shape"] == [10, 4] and meta["tasks"] == ["door-unlock"]
     section = {"midas": "stage2", "dice-rl": "dice_rl", "dsrl": "dsrl"}[meta["algorithm"]]
     assert meta["config"] == {section: json.loads(json.dumps(run.config.to_dict()[section]))}
+    assert meta["proprio_state"] == run.config.stage2.proprio_state
     assert sorted(p.name for p in (root / "run/policy").iterdir()) == [ACTOR_FILE, "config.json"]  # no pickle
     for path in (root / "run", root / "run/policy"):  # a run folder or its policy/
         loaded = load_policy(path)

@@ -132,18 +132,26 @@ AGENT_SECTIONS = {"midas": "stage2", "dice-rl": "dice_rl", "dsrl": "dsrl"}
 """Each algorithm of ``stage2.algorithm`` and the config section that holds its update settings."""
 
 
+def proprio_dim(config) -> int:
+    """How many proprioceptive values follow the embedding in the learners' state (0 without ``proprio_state``)."""
+    from midas.envs.metaworld_env import PROPRIO_DIM
+
+    return PROPRIO_DIM if config.stage2.proprio_state else 0
+
+
 def make_agent(config, embed_dim: int, chunk_shape: tuple[int, int]) -> Agent:
-    """The agent that ``config.stage2.algorithm`` names."""
+    """The agent that ``config.stage2.algorithm`` names, on pi_base^K's ``embed_dim``-d embedding (and the
+    proprioceptive state when ``stage2.proprio_state`` is on)."""
     from midas.algos.dice_rl import DiceRLAgent
     from midas.algos.dsrl import DSRLAgent
     from midas.algos.residual import ResidualAgent
     from midas.errors import MidasError
 
-    name = config.stage2.algorithm
+    name, proprio = config.stage2.algorithm, proprio_dim(config)
     if name == "midas":
-        return ResidualAgent(embed_dim, chunk_shape, config.stage2, config.env.gamma)
+        return ResidualAgent(embed_dim + proprio, chunk_shape, config.stage2, config.env.gamma, proprio)
     if name == "dice-rl":
-        return DiceRLAgent(embed_dim, chunk_shape, config.dice_rl)
+        return DiceRLAgent(embed_dim + proprio, chunk_shape, config.dice_rl, proprio)
     if name == "dsrl":
-        return DSRLAgent(embed_dim, chunk_shape, config.dsrl)
+        return DSRLAgent(embed_dim + proprio, chunk_shape, config.dsrl, proprio)
     raise MidasError(f"stage2.algorithm is {name!r}: expected one of {', '.join(map(repr, AGENT_SECTIONS))}.")

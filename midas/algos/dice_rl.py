@@ -40,7 +40,7 @@ class DiceRLAgent(ResidualActorCritic):
     grow_success_buffer = False
     warmup_actor_source = "success"
 
-    def __init__(self, embed_dim: int, chunk_shape: tuple[int, int], config: DiceRLConfig):
+    def __init__(self, embed_dim: int, chunk_shape: tuple[int, int], config: DiceRLConfig, proprio_dim: int = 0):
         if not 0 < config.residual_scale:
             raise MidasError(f"dice_rl.residual_scale is {config.residual_scale}: expected a positive scale.")
         if config.action_samples < 1:
@@ -51,9 +51,9 @@ class DiceRLAgent(ResidualActorCritic):
                                  config.critic_updates_per_step, config.actor_updates_per_step)
         values = chunk_shape[0] * chunk_shape[1]
         self.actor = ResidualActor(embed_dim, values, config.bottleneck_dim, config.hidden, True, config.actor_init_std,
-                                   residual_scale=config.residual_scale)
+                                   residual_scale=config.residual_scale, passthrough=proprio_dim)
         self.critics = CriticEnsemble(embed_dim, values, config.num_critics, config.bottleneck_dim, config.hidden,
-                                      context_dim=values)
+                                      context_dim=values, passthrough=proprio_dim)
         self.target_critics = copy.deepcopy(self.critics).requires_grad_(False)
         self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr, fused=True)
         self.critic_optimizer = torch.optim.Adam(self.critics.parameters(), lr=config.critic_lr, fused=True)

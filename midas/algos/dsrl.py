@@ -33,7 +33,7 @@ class Temperature(nn.Module):
 class DSRLAgent(Agent):
     uses_demos = False
 
-    def __init__(self, embed_dim: int, chunk_shape: tuple[int, int], config: DSRLConfig):
+    def __init__(self, embed_dim: int, chunk_shape: tuple[int, int], config: DSRLConfig, proprio_dim: int = 0):
         if config.noise_magnitude <= 0 or config.initial_temperature <= 0:
             raise MidasError("dsrl.noise_magnitude and dsrl.initial_temperature must be positive.")
         self.config, self.chunk_shape = config, tuple(chunk_shape)
@@ -41,9 +41,9 @@ class DSRLAgent(Agent):
         self.schedule = Schedule(config.collect_env_steps, 0, 0, config.updates_per_step, config.updates_per_step)
         values = chunk_shape[0] * chunk_shape[1]
         self.actor = ResidualActor(embed_dim, values, config.bottleneck_dim, hidden=config.hidden,
-                                   use_base_action=False, init_std=1.0)
+                                   use_base_action=False, init_std=1.0, passthrough=proprio_dim)
         self.critics = CriticEnsemble(embed_dim, values, config.num_critics, config.bottleneck_dim, config.hidden,
-                                      config.critic_layer_norm)
+                                      config.critic_layer_norm, passthrough=proprio_dim)
         self.target_critics = copy.deepcopy(self.critics).requires_grad_(False)
         self.temperature = Temperature(config.initial_temperature)
         self.target_entropy = config.target_entropy_per_value * values

@@ -33,7 +33,7 @@ import torch
 from safetensors.torch import load_file, save_file
 from tqdm import tqdm
 
-from midas.algos.agent import make_agent
+from midas.algos.agent import make_agent, proprio_dim
 from midas.algos.stage2_policy import AdaptedPolicy, FrozenBase, base_fingerprint, save_stage2_policy
 from midas.checkpoint import load_optimizer_state, optimizer_state
 from midas.config import Config
@@ -106,7 +106,7 @@ class Stage2Run:
         self.config, self.seed, self.quiet = config, seed, quiet
         self.provenance = provenance or capture()  # this invocation's: the commit and load behind what it writes
         self.run_dir = Path(run_dir)
-        self.base = FrozenBase(base_policy)
+        self.base = FrozenBase(base_policy, config.stage2.proprio_state)
         self.chunk_shape = check_chunk_shape(base_policy, config)
         self.base_sha256 = base_fingerprint(base_policy)  # what policy/ will name as its base
         self.env = ChunkedMetaWorldEnv(task, reset, config.env, seed=seed)
@@ -114,7 +114,8 @@ class Stage2Run:
         torch.manual_seed(seed)
         self.rng = np.random.default_rng(seed)
         self.agent = make_agent(config, base_policy.embed_dim, self.chunk_shape)
-        self.replay = SuccessBalancedReplay(stage2_spec(39, base_policy.embed_dim, self.chunk_shape), config.replay)
+        self.replay = SuccessBalancedReplay(stage2_spec(39, base_policy.embed_dim + proprio_dim(config),
+                                                              self.chunk_shape), config.replay)
         self.counters = Counters(next_eval=0, next_checkpoint=config.stage2.checkpoint_every)
         if (self.run_dir / "state" / "state.json").exists():
             self._load()

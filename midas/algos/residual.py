@@ -48,7 +48,8 @@ AT_LEAST_ZERO = {
 
 
 class ResidualAgent(ResidualActorCritic):
-    def __init__(self, embed_dim: int, chunk_shape: tuple[int, int], config: StageIIConfig, gamma: float = 0.999):
+    def __init__(self, embed_dim: int, chunk_shape: tuple[int, int], config: StageIIConfig, gamma: float = 0.999,
+                 proprio_dim: int = 0):
         for name, allowed in CHOICES.items():
             if getattr(config, name) not in allowed:
                 raise MidasError(f"stage2.{name} is {getattr(config, name)!r}: expected one of {allowed}.")
@@ -69,9 +70,9 @@ class ResidualAgent(ResidualActorCritic):
                                  config.actor_start_env_steps, config.demo_warmup_passes)
         values = chunk_shape[0] * chunk_shape[1]
         self.actor = ResidualActor(embed_dim, values, config.bottleneck_dim, config.hidden, config.use_base_action,
-                                   config.actor_init_std, config.residual_scale or None)
+                                   config.actor_init_std, config.residual_scale or None, proprio_dim)
         self.critics = CriticEnsemble(embed_dim, values, config.num_critics, config.bottleneck_dim, config.hidden,
-                                      config.critic_layer_norm)
+                                      config.critic_layer_norm, passthrough=proprio_dim)
         self.target_critics = copy.deepcopy(self.critics).requires_grad_(False)
         self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr, fused=True)
         self.critic_optimizer = torch.optim.Adam(self.critics.parameters(), lr=config.critic_lr, fused=True)

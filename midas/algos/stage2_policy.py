@@ -28,6 +28,7 @@ from safetensors.torch import load_file, save_file
 
 from midas.algos.agent import AGENT_SECTIONS, Agent, make_agent
 from midas.config import Config
+from midas.envs.metaworld_env import PROPRIO_STATE
 from midas.errors import MidasError
 from midas.inputs import policy_fingerprint
 from midas.io import atomic_directory, atomic_write_json
@@ -39,19 +40,29 @@ REQUIRED = ("algorithm", "config", "chunk_shape", "embed_dim", "base", "base_sha
 
 
 class FrozenBase:
-    """pi_base^K, frozen: per observation batch, its embedding and one base chunk."""
+    """pi_base^K, frozen: per observation batch, the learners' state (its embedding, then the proprioceptive state
+    when ``proprio_state``) and one base chunk."""
 
-    def __init__(self, policy):
+    def __init__(self, policy, proprio_state: bool = False):
         self.policy = policy.eval()
+        self.proprio_state = proprio_state
         for p in policy.parameters():
             p.requires_grad_(False)
 
     @torch.no_grad()
+    def embed(self, obs: dict) -> torch.Tensor:
+        """[B, D] pi_base^K's mean-pooled embedding, or [B, D + 4] with the hand position and gripper opening."""
+        embedding = self.policy.embed(obs)
+        if not self.proprio_state:
+            return embedding
+        return torch.cat([embedding, torch.as_tensor(obs["state"], dtype=embedding.dtype)[:, PROPRIO_STATE]], dim=-1)
+
+    @torch.no_grad()
     def features(self, states: np.ndarray, instruction: str,
                  noise: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """The embedding and one base chunk (from ``noise``, or a fresh draw) at each state."""
+        """The learners' state and one base chunk (from ``noise``, or a fresh draw) at each state."""
         obs = self._obs(states, instruction)
-        return self.policy.embed(obs), self.policy.sample(obs, noise)
+        return self.embed(obs), self.policy.sample(obs, noise)
 
     @torch.no_grad()
     def chunk(self, states: np.ndarray, instruction: str, noise: torch.Tensor) -> torch.Tensor:
@@ -74,7 +85,7 @@ class AdaptedPolicy:
 
     @torch.no_grad()
     def sample(self, obs, noise=None):
-        embedding = self.base.policy.embed(obs)
+        embedding = self.base.embed(obs)
         base_chunk = self.base.policy.sample(obs, noise)
         chunk, _ = self.agent.act(embedding, base_chunk, noise, lambda n: self.base.policy.sample(obs, n),
                                   deterministic=self.deterministic)
@@ -99,7 +110,8 @@ def save_stage2_policy(folder: Path, agent: Agent, config: Config, base_policy, 
     reference = "default" if base == DEFAULT_GENERALIST.resolve() else os.path.relpath(base, folder.resolve())
     meta = {"type": STAGE2_TYPE, "format_version": FORMAT_VERSION, "algorithm": config.stage2.algorithm,
             "config": {section: config.to_dict()[section]}, "chunk_shape": list(base_policy.noise_shape),
-            "embed_dim": base_policy.embed_dim, "base": reference, "base_sha256": base_sha256, **record}
+            "embed_dim": base_policy.embed_dim, "proprio_state": config.stage2.proprio_state, "base": reference,
+            "base_sha256": base_sha256, **record}
     with atomic_directory(folder, overwrite=True) as tmp:
         save_file({k: v.detach().contiguous() for k, v in agent.tensors(agent.acting_modules()).items()},
                   str(tmp / ACTOR_FILE))
@@ -123,10 +135,12 @@ def load_stage2(folder: str | Path) -> AdaptedPolicy:
     if tuple(base_policy.noise_shape) != chunk_shape or base_policy.embed_dim != meta["embed_dim"]:
         raise MidasError(f"The base policy of {str(folder)!r} makes chunks {tuple(base_policy.noise_shape)} and"
                          f" embeddings of {base_policy.embed_dim}: expected {chunk_shape} and {meta['embed_dim']}.")
-    config = Config.from_dict({"stage2": {"algorithm": meta["algorithm"]}} | meta["config"])
+    proprio_state = bool(meta.get("proprio_state", False))  # absent in folders written before the option
+    config = Config.from_dict({"stage2": {"algorithm": meta["algorithm"], "proprio_state": proprio_state}}
+                              | meta["config"])
     agent = make_agent(config, meta["embed_dim"], chunk_shape)
     _load_actor(agent, folder / ACTOR_FILE)
-    return AdaptedPolicy(FrozenBase(base_policy), agent, deterministic=True)
+    return AdaptedPolicy(FrozenBase(base_policy, proprio_state), agent, deterministic=True)
 
 
 def _load_base(folder: Path, reference: str, fingerprint: str):

@@ -25,18 +25,26 @@ ATANH_CLIP = 1 - 1e-6
 
 
 class Bottleneck(nn.Module):
-    """linear -> LayerNorm -> tanh; ``out_dim`` 0 passes the embedding through unchanged (``dsrl.bottleneck_dim=0``)."""
+    """linear -> LayerNorm -> tanh; ``out_dim`` 0 passes the embedding through unchanged (``dsrl.bottleneck_dim=0``).
 
-    def __init__(self, in_dim: int, out_dim: int):
+    The last ``passthrough`` input values (the robot's proprioceptive state, ``stage2.proprio_state``) skip the
+    projection and join its output as they are, as the authors' release adds the state after its bottleneck.
+    """
+
+    def __init__(self, in_dim: int, out_dim: int, passthrough: int = 0):
         super().__init__()
-        self.out_dim = out_dim or in_dim
-        self.linear = nn.Linear(in_dim, out_dim) if out_dim else None
+        self.passthrough = passthrough
+        self.out_dim = (out_dim + passthrough) if out_dim else in_dim
+        self.linear = nn.Linear(in_dim - passthrough, out_dim) if out_dim else None
         self.norm = nn.LayerNorm(out_dim) if out_dim else None
 
     def forward(self, embedding: torch.Tensor) -> torch.Tensor:
         if self.linear is None:
             return embedding
-        return torch.tanh(self.norm(self.linear(embedding)))
+        if not self.passthrough:
+            return torch.tanh(self.norm(self.linear(embedding)))
+        head, state = embedding[..., :-self.passthrough], embedding[..., -self.passthrough:]
+        return torch.cat([torch.tanh(self.norm(self.linear(head))), state], dim=-1)
 
 
 def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int) -> nn.Sequential:
@@ -53,10 +61,10 @@ class ResidualActor(nn.Module):
 
     def __init__(self, embed_dim: int, chunk_values: int, bottleneck_dim: int = 200,
                  hidden: tuple[int, ...] = (512, 512, 512), use_base_action: bool = True, init_std: float = 0.1,
-                 residual_scale: float | None = None):
+                 residual_scale: float | None = None, passthrough: int = 0):
         super().__init__()
         self.chunk_values, self.use_base_action, self.residual_scale = chunk_values, use_base_action, residual_scale
-        self.bottleneck = Bottleneck(embed_dim, bottleneck_dim)
+        self.bottleneck = Bottleneck(embed_dim, bottleneck_dim, passthrough)
         self.trunk = mlp(self.bottleneck.out_dim + (chunk_values if use_base_action else 0), hidden[:-1], hidden[-1])
         self.mean = nn.Linear(hidden[-1], chunk_values)
         self.log_std = nn.Linear(hidden[-1], chunk_values)
@@ -121,10 +129,11 @@ class CriticEnsemble(nn.Module):
     """J Q-networks as batched weights: ``forward(embedding [B, D], chunk [B, K, C*A]) -> Q [J, B, K]``."""
 
     def __init__(self, embed_dim: int, chunk_values: int, num_critics: int = 10, bottleneck_dim: int = 200,
-                 hidden: tuple[int, ...] = (512, 512, 512), layer_norm: bool = False, context_dim: int = 0):
+                 hidden: tuple[int, ...] = (512, 512, 512), layer_norm: bool = False, context_dim: int = 0,
+                 passthrough: int = 0):
         super().__init__()
         self.num_critics, self.layer_norm, self.context_dim = num_critics, layer_norm, context_dim
-        self.bottleneck = Bottleneck(embed_dim, bottleneck_dim)
+        self.bottleneck = Bottleneck(embed_dim, bottleneck_dim, passthrough)
         sizes = [self.bottleneck.out_dim + context_dim + chunk_values, *hidden, 1]
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
