@@ -118,3 +118,43 @@ def test_info_that_is_not_an_object(dataset):
     (dataset / "meta/info.json").write_text("[]")
     with pytest.raises(MidasError, match="not a dataset description"):
         read_episodes(dataset)
+
+
+def test_layout_is_lerobots(tmp_path):
+    """What LeRobot 0.4.4 reads and appends to (tests/test_lerobot_parity.py checks it with LeRobot itself)."""
+    episodes = [make_episode(11, 0), make_episode(6, 1), make_episode(4, 2)]
+    episodes[1].instruction = "unlock the door"
+    ds = write_episodes(tmp_path / "ds", episodes)
+    tasks = pq.read_table(ds / "meta/tasks.parquet")
+    assert json.loads(tasks.schema.metadata[b"pandas"])["index_columns"] == ["__index_level_0__"]
+    assert tasks.to_pylist() == [{"task_index": 0, "__index_level_0__": "lock the door"},
+                                 {"task_index": 1, "__index_level_0__": "unlock the door"}]  # by first appearance
+    info = json.loads((ds / "meta/info.json").read_text())
+    assert (info["data_files_size_in_mb"], info["video_files_size_in_mb"], info["splits"]) == (100, 200, {"train": "0:3"})
+    meta = pq.read_table(ds / EPISODES_FILE)
+    assert meta.column("meta/episodes/chunk_index").to_pylist() == meta.column("meta/episodes/file_index").to_pylist() == [0] * 3
+    stats = json.loads((ds / "meta/stats.json").read_text())
+    keys = {"min", "max", "mean", "std", "count", "q01", "q10", "q50", "q90", "q99"}
+    assert set(stats) == set(info["features"]) and all(set(s) == keys for s in stats.values())
+    for name in info["features"]:
+        assert {f"stats/{name}/{key}" for key in keys} <= set(meta.column_names)
+    actions = np.concatenate([ep.actions for ep in episodes]).astype(np.float64)
+    np.testing.assert_allclose(stats["action"]["q90"], np.sort(actions, axis=0)[int(np.ceil(0.9 * 21)) - 1])
+    np.testing.assert_allclose(stats["action"]["mean"], actions.mean(0))
+    assert stats["next.success"]["max"] == [True] and stats["task_index"]["max"] == [1] and stats["index"]["count"] == [21]
+    np.testing.assert_allclose(meta.column("stats/action/max").to_pylist()[1], episodes[1].actions.max(0))
+
+
+def test_reads_several_data_files(tmp_path):
+    """Frames spread over data files as LeRobot spreads them (a second file after a dataset is reopened)."""
+    episodes = [make_episode(11, 0), make_episode(6, 1)]
+    ds = write_episodes(tmp_path / "ds", episodes)
+    data = pq.read_table(ds / DATA_FILE)
+    pq.write_table(data.slice(0, 11), ds / DATA_FILE)
+    pq.write_table(data.slice(11), ds / "data/chunk-000/file-001.parquet")
+    meta = pq.read_table(ds / EPISODES_FILE)
+    meta = meta.set_column(meta.column_names.index("data/file_index"), "data/file_index", pa.array([0, 1], pa.int64()))
+    pq.write_table(meta, ds / EPISODES_FILE)
+    for a, b in zip(episodes, read_episodes(ds)):
+        np.testing.assert_array_equal(a.states, b.states)
+        np.testing.assert_array_equal(a.actions, b.actions)
