@@ -103,6 +103,9 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     episodes = read_episodes(args.path)
     info = read_info(args.path)
     print("\n".join(_summary_lines(episodes, Path(args.path))))
+    if "midas" not in info:
+        print("  no midas block (a LeRobot dataset): task, seed, reset and final state take their defaults"
+              " (docs/data_format.md)")
     collection = info.get("midas", {}).get("collection")
     if collection:
         print(f"  collected with: {json.dumps(collection, sort_keys=True)}")

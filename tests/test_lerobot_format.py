@@ -43,6 +43,7 @@ def test_reads_a_dataset_written_by_lerobot():
 def test_inspect_a_lerobot_dataset(capsys):
     assert main(["inspect", str(LEROBOT)]) == 0
     out = capsys.readouterr().out
+    assert "no midas block (a LeRobot dataset)" in out
     assert "3 episode(s), 12 frames" in out and "task 'door-lock' ('lock the door'), 5 steps, success=True" in out
 
 

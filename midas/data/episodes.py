@@ -134,7 +134,8 @@ def _feature_stats(values: np.ndarray) -> dict[str, list]:
     wide = values.astype(np.float64)
     stats = {"min": values.min(0).tolist(), "max": values.max(0).tolist(), "mean": wide.mean(0).tolist(),
              "std": wide.std(0).tolist(), "count": [int(len(values))]}
-    stats.update({key: np.quantile(wide, q, axis=0, method="inverted_cdf").tolist() for key, q in QUANTILES.items()})
+    quantiles = np.quantile(wide, list(QUANTILES.values()), axis=0, method="inverted_cdf")  # [Q, D]
+    stats.update({key: per_dimension.tolist() for key, per_dimension in zip(QUANTILES, quantiles)})
     return stats
 
 
