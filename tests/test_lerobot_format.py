@@ -113,3 +113,12 @@ def test_missing_state_feature(lerobot_copy):
     (lerobot_copy / "meta/info.json").write_text(json.dumps(info))
     with pytest.raises(MidasError, match=r"has no feature 'observation.state': expected the state and the action"):
         read_episodes(lerobot_copy)
+
+
+def test_non_finite_state_names_the_file_and_episode(lerobot_copy):
+    file = lerobot_copy / "data/chunk-000/file-001.parquet"
+    states = pq.read_table(file).column("observation.state").to_pylist()
+    states[2][1] = float("nan")
+    replace_column(file, "observation.state", states)
+    with pytest.raises(MidasError, match=r"file-001.parquet: episode 2: states or actions contain NaN"):
+        read_episodes(lerobot_copy)

@@ -443,7 +443,10 @@ def read_episodes(path: str | Path) -> list[Episode]:
         if number != i:
             raise MidasError(f"{meta_file}: episode row {i} has episode_index {number}: expected {i} (episodes numbered"
                              " 0, 1, ... in the order of the episodes files).")
-        chunk, file_index = row.get("data/chunk_index") or 0, row.get("data/file_index") or 0
+        chunk, file_index = row.get("data/chunk_index", 0), row.get("data/file_index", 0)
+        if not (isinstance(chunk, int) and isinstance(file_index, int)):
+            raise MidasError(f"{meta_file}: episode {number} has data/chunk_index {chunk!r} and data/file_index"
+                             f" {file_index!r}: expected the integers that name its data file through data_path.")
         rel = data_path.format(chunk_index=chunk, file_index=file_index)
         if rel not in frames:
             frames[rel] = _read_frames(root, rel, state_dim, action_dim)
@@ -490,7 +493,7 @@ def read_episodes(path: str | Path) -> list[Episode]:
                 source=row.get("midas/source") or "unknown",
             )
         except (MidasError, TypeError, ValueError) as error:
-            raise MidasError(f"{data.file}: episode {number}: {error}") from None
+            raise MidasError(f"{data.file}: episode {number}: {str(error).removeprefix('episode: ')}") from None
         episodes.append(episode)
     if info.get("total_episodes") != len(rows) or info.get("total_frames") != total_frames:
         raise MidasError(f"{str(root)!r}: info.json counts {info.get('total_episodes')} episodes and"
