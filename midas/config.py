@@ -237,6 +237,12 @@ class StageIIConfig:
     at every state (eq. residual_bc_warmup: "train the residual actor to reproduce this base proposal"). The two differ
     only on the demonstrations; with a pi_base^K that the K demos did not teach well (box-close seed 2: 0 %),
     "base" leaves the actor no way to the demo's actions (results/stage2-warmup-target/README.md)."""
+    warmup_actor_source: str = "mixed"
+    """Where the offline warmup's actor batches come from: "mixed", success-balanced batches of B_warm and B_succ
+    (the text's B_warm, and the release), or "success", B_succ alone (the demonstrations, and any success), as
+    DICE-RL's warmup does (not in the paper). With "mixed" and the "executed" target, B_warm's rollouts teach the actor
+    pi_base^K's own chunk at every state the demonstrations do not cover; where pi_base^K fails (box-close seed 2:
+    0 %), that is a failing policy (results/stage2-ascent/README.md)."""
     demo_warmup_passes: int = 10
     """Before B_warm is collected, ``demo_warmup_passes`` x (demo transitions) steps of ``warmup_updates`` critic TD
     and actor warmup updates on the K demonstrations alone (the release's demo BC warmup, ``demo_bc_warmup_utd`` 10).

@@ -233,3 +233,26 @@ def test_proprio_state_joins_the_learners_state_after_the_bottleneck():
         context = torch.zeros(2, CHUNK[0] * CHUNK[1]) if algorithm == "dice-rl" else None
         with torch.no_grad():
             assert not torch.allclose(agent.critics(state, chunk, context), agent.critics(moved, chunk, context))
+
+
+@pytest.mark.parametrize("source", ["mixed", "success"])
+def test_warmup_actor_source_decides_which_batches_the_offline_warmup_actor_sees(source, tiny_base, door_unlock_demo,
+                                                                                tmp_path):
+    """The offline warmup's actor batches come from B_succ alone with "success" (as DICE-RL's), success-balanced
+    batches otherwise; the critics' batches stay mixed either way."""
+    from tests.test_stage2 import make_run, tiny_config
+
+    run = make_run(tiny_base, door_unlock_demo, tmp_path / "run", tiny_config(warmup_actor_source=source))
+    run.replay.main.add({k: v[:4] for k, v in run.replay.success.sample(8, run.rng).items()})  # a small B_warm
+    drawn = []
+    batch = run._batch
+    run._batch = lambda where="mixed": drawn.append(where) or batch(where)
+    actor_update = run.agent.warmup_actor_update
+    rows_from_success = []
+    run.agent.warmup_actor_update = lambda b: rows_from_success.append(b["from_success"].mean().item()) or actor_update(b)
+    with (tmp_path / "log.jsonl").open("w") as run.log:
+        run._warmup("warmup", 2, 1, "mixed", run.agent.warmup_actor_source, "warmup")
+    assert drawn == ["mixed", source] * 2
+    assert (min(rows_from_success) == 1.0) == (source == "success")
+    with pytest.raises(MidasError, match="stage2.warmup_actor_source"):
+        tiny_agent(warmup_actor_source="demos")

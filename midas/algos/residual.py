@@ -32,9 +32,10 @@ from midas.rl.networks import CriticEnsemble, ResidualActor, polyak_update
 DISTILLATION_TARGETS = ("best", "elites")
 ONLINE_ACTIONS = ("mean", "sample")
 WARMUP_ACTOR_TARGETS = ("executed", "base")
+WARMUP_ACTOR_SOURCES = ("mixed", "success")
 CHOICES = {"parl_ascent": ASCENTS, "distillation": DISTILLATION_LOSSES, "target_reduction": TARGET_REDUCTIONS,
            "distillation_target": DISTILLATION_TARGETS, "precision": PRECISIONS, "online_action": ONLINE_ACTIONS,
-           "warmup_actor_target": WARMUP_ACTOR_TARGETS}
+           "warmup_actor_target": WARMUP_ACTOR_TARGETS, "warmup_actor_source": WARMUP_ACTOR_SOURCES}
 """The StageIIConfig fields that name one of a few choices, and those choices."""
 AT_LEAST_ZERO = {
     "residual_scale": "0 (predict the executed chunk) or a positive scale (additive residual)",
@@ -63,6 +64,7 @@ class ResidualAgent(ResidualActorCritic):
             raise MidasError(f"stage2.elites is {config.elites}: expected at most the {ranked} ranked PA-RL candidates"
                              f" (stage2.candidates{' + the base chunk' if config.parl_base_candidate else ''}).")
         self.config, self.chunk_shape, self.gamma = config, tuple(chunk_shape), gamma
+        self.warmup_actor_source = config.warmup_actor_source  # where the loop draws the warmup actor batches
         self.demo_chunk_stride = config.demo_chunk_stride or None
         self.grad_clip = config.grad_clip
         self.schedule = Schedule(config.warmup_env_steps, config.warmup_steps, config.warmup_updates,
