@@ -22,7 +22,7 @@ import torch.nn.functional as F
 from _timing import median_ms  # benchmarks/_timing.py
 from torch import nn
 
-from midas.algos.agent import make_agent
+from midas.algos.algorithms import make_agent
 from midas.algos.residual import ResidualAgent
 from midas.config import get_preset
 from midas.rl.losses import matmul_precision

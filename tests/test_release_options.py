@@ -213,7 +213,7 @@ def test_parl_candidate_noise_spreads_the_candidates_of_a_collapsed_actor(noise,
 def test_proprio_state_joins_the_learners_state_after_the_bottleneck():
     """With proprio_state the embedding carries the hand position and gripper opening at its end; the actor's and the
     critics' bottlenecks leave those values as they are, so the Q values depend on them directly."""
-    from midas.algos.agent import make_agent, proprio_dim
+    from midas.algos.algorithms import make_agent, proprio_dim
     from midas.config import apply_overrides
     from midas.rl.networks import Bottleneck
 

@@ -1,5 +1,6 @@
 """What the shared Stage II loop (``midas.algos.online``) needs from an algorithm: its schedule, how it acts, and
-its updates. MiDAS (``residual``), DICE-RL (``dice_rl``) and DSRL (``dsrl``) differ only here.
+its updates. MiDAS (``residual``), DICE-RL (``dice_rl``) and DSRL (``dsrl``) differ only here; ``algorithms``
+builds the one a config names.
 
 Batches are dicts of float tensors with the replay's fields: ``embedding [B, D]``, ``base_chunk [B, C, A]``,
 ``chunk [B, C, A]`` (executed), ``noise [B, C, A]`` (the flow noise the executed chunk was decoded from), ``reward``,
@@ -126,32 +127,3 @@ class ResidualActorCritic(Agent):
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {"actor_optimizer": self.actor_optimizer, "critic_optimizer": self.critic_optimizer}
-
-
-AGENT_SECTIONS = {"midas": "stage2", "dice-rl": "dice_rl", "dsrl": "dsrl"}
-"""Each algorithm of ``stage2.algorithm`` and the config section that holds its update settings."""
-
-
-def proprio_dim(config) -> int:
-    """How many proprioceptive values follow the embedding in the learners' state (0 without ``proprio_state``)."""
-    from midas.envs.metaworld_env import PROPRIO_DIM
-
-    return PROPRIO_DIM if config.stage2.proprio_state else 0
-
-
-def make_agent(config, embed_dim: int, chunk_shape: tuple[int, int]) -> Agent:
-    """The agent that ``config.stage2.algorithm`` names, on pi_base^K's ``embed_dim``-d embedding (and the
-    proprioceptive state when ``stage2.proprio_state`` is on)."""
-    from midas.algos.dice_rl import DiceRLAgent
-    from midas.algos.dsrl import DSRLAgent
-    from midas.algos.residual import ResidualAgent
-    from midas.errors import MidasError
-
-    name, proprio = config.stage2.algorithm, proprio_dim(config)
-    if name == "midas":
-        return ResidualAgent(embed_dim + proprio, chunk_shape, config.stage2, config.env.gamma, proprio)
-    if name == "dice-rl":
-        return DiceRLAgent(embed_dim + proprio, chunk_shape, config.dice_rl, proprio)
-    if name == "dsrl":
-        return DSRLAgent(embed_dim + proprio, chunk_shape, config.dsrl, proprio)
-    raise MidasError(f"stage2.algorithm is {name!r}: expected one of {', '.join(map(repr, AGENT_SECTIONS))}.")

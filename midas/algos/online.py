@@ -33,7 +33,7 @@ import torch
 from safetensors.torch import load_file, save_file
 from tqdm import tqdm
 
-from midas.algos.agent import make_agent, proprio_dim
+from midas.algos.algorithms import make_agent, proprio_dim
 from midas.algos.stage2_policy import AdaptedPolicy, FrozenBase, base_fingerprint, save_stage2_policy
 from midas.checkpoint import load_optimizer_state, optimizer_state
 from midas.config import Config

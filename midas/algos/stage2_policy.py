@@ -26,7 +26,8 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
-from midas.algos.agent import AGENT_SECTIONS, Agent, make_agent
+from midas.algos.agent import Agent
+from midas.algos.algorithms import AGENT_SECTIONS, make_agent
 from midas.config import Config
 from midas.envs.metaworld_env import PROPRIO_STATE
 from midas.errors import MidasError
