@@ -17,7 +17,7 @@ from pathlib import Path
 import torch
 from _timing import median_ms  # benchmarks/_timing.py
 
-from midas.algos.stage1 import add_lora
+from midas.policies.stage1_policy import add_lora
 from midas.config import get_preset
 from midas.envs.tasks import TASKS
 from midas.policies.generalist.model import GeneralistPolicy

@@ -18,7 +18,7 @@ from typing import Any
 
 from midas.data.episodes import Episode
 from midas.errors import MidasError
-from midas.policies.loading import GENERALIST_TYPE, STAGE1_TYPE, policy_folder, policy_meta
+from midas.policies.folders import GENERALIST_TYPE, STAGE1_TYPE, policy_folder, policy_meta
 
 
 def demos_fingerprint(episodes: Sequence[Episode]) -> str:

@@ -435,7 +435,7 @@ def test_filtered_bc_resumes_an_interrupted_run_to_the_state_of_an_uninterrupted
         where, uninterrupted_filtered_bc, tiny_stage1, door_unlock_demo, tmp_path):
     from safetensors.torch import load_file
 
-    from midas.algos.stage1 import ADAPTER_FILE
+    from midas.policies.stage1_policy import ADAPTER_FILE
     from midas.data.episodes import read_episodes
 
     full, split = uninterrupted_filtered_bc, tmp_path / "split"

@@ -3,7 +3,8 @@ import json
 import pytest
 import torch
 
-from midas.algos.stage1 import add_lora, load_stage1, train_stage1
+from midas.algos.stage1 import train_stage1
+from midas.policies.stage1_policy import add_lora, load_stage1
 from midas.config import FlowTrainConfig, StageIConfig
 from midas.errors import MidasError
 from midas.policies import GeneralistPolicy

@@ -27,7 +27,8 @@ from typing import Any
 from tqdm import tqdm
 
 from midas.algos.online import plot_learning_curve
-from midas.algos.stage1 import load_stage1, make_trainable, save_stage1_policy, stage1_base
+from midas.algos.stage1 import make_trainable
+from midas.policies.stage1_policy import load_stage1, save_stage1_policy, stage1_base
 from midas.config import Config, FlowTrainConfig
 from midas.data.episodes import Episode, read_episodes, write_episodes
 from midas.envs.resets import ResetDistribution

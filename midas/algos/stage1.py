@@ -2,72 +2,27 @@
 
 LoRA adapters (peft; rank 32, alpha 32) go on the backbone's attention and feed-forward layers; the action head is
 trained fully; every other weight stays frozen. The loss is the generalist's own flow-matching loss, through the shared
-:class:`midas.flow_training.FlowTrainer` (AdamW 0.9/0.95, cosine with warmup, clip 1.0).
-
-A Stage I policy folder holds only what changed, on top of its base checkpoint::
-
-    config.json           type midas-stage1, the base checkpoint (path and SHA-256), LoRA and training settings,
-                          the provenance (commit, command, times, load) of the command that wrote it
-    adapter.safetensors   LoRA weights and the action head
+:class:`midas.flow_training.FlowTrainer` (AdamW 0.9/0.95, cosine with warmup, clip 1.0). The policy folder it writes
+(adapters and head on top of the base checkpoint) is ``midas.policies.stage1_policy``.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 from pathlib import Path
 from typing import Any
 
 import torch
-from peft import LoraConfig, get_peft_model_state_dict, inject_adapter_in_model, set_peft_model_state_dict
-from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
 
 from midas.config import StageIConfig
 from midas.data.episodes import Episode
-from midas.errors import MidasError
 from midas.flow_training import ChunkDataset, FlowTrainer, plot_loss
-from midas.io import atomic_directory, atomic_write_json
-from midas.provenance import finish
+from midas.policies.folders import DEFAULT_GENERALIST, STAGE1_TYPE
 from midas.policies.generalist.model import GeneralistConfig, GeneralistPolicy
 from midas.policies.language import InstructionEncoder
-from midas.policies.loading import DEFAULT_GENERALIST, STAGE1_TYPE
-
-FORMAT_VERSION = 1
-ADAPTER_FILE = "adapter.safetensors"
-
-
-def file_sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def add_lora(policy: GeneralistPolicy, config: StageIConfig) -> GeneralistPolicy:
-    """Freeze ``policy``, inject LoRA into its backbone, and unfreeze the action head (in place)."""
-    lora = LoraConfig(r=config.lora_rank, lora_alpha=config.lora_alpha, lora_dropout=config.lora_dropout,
-                      target_modules=policy.lora_target_modules(), bias="none")
-    for p in policy.parameters():
-        p.requires_grad_(False)
-    inject_adapter_in_model(lora, policy)
-    for name in policy.head_modules():
-        for p in _module_or_parameter(policy, name):
-            p.requires_grad_(True)
-    return policy
-
-
-def _module_or_parameter(policy: torch.nn.Module, name: str) -> list[torch.nn.Parameter]:
-    target = getattr(policy, name)
-    return [target] if isinstance(target, torch.nn.Parameter) else list(target.parameters())
-
-
-def trainable_state(policy: GeneralistPolicy) -> dict[str, torch.Tensor]:
-    """The LoRA weights (peft's names) and the head's full weights."""
-    tensors = {f"lora.{k}": v for k, v in get_peft_model_state_dict(policy).items()}
-    for name in policy.head_modules():
-        target = getattr(policy, name)
-        items = {"": target} if isinstance(target, torch.nn.Parameter) else dict(target.state_dict())
-        tensors.update({f"head.{name}{'.' + k if k else ''}": v for k, v in items.items()})
-    return {k: v.detach().contiguous() for k, v in tensors.items()}
+from midas.policies.stage1_policy import (FORMAT_VERSION, add_lora, file_sha256, head_parameters,
+                                          save_stage1_policy)
+from midas.provenance import finish
 
 
 def train_stage1(base_path: Path | None, episodes: list[Episode], config: StageIConfig, out: str | Path, seed: int,
@@ -94,20 +49,13 @@ def train_stage1(base_path: Path | None, episodes: list[Episode], config: StageI
     return policy
 
 
-def save_stage1_policy(policy: GeneralistPolicy, meta: dict[str, Any], folder: Path) -> None:
-    """Write a Stage I policy folder (adapters + head, and ``meta`` as config.json) atomically."""
-    with atomic_directory(folder, overwrite=True) as tmp:
-        save_file(trainable_state(policy), str(tmp / ADAPTER_FILE))
-        atomic_write_json(tmp / "config.json", meta)
-
-
 def make_trainable(policy: GeneralistPolicy) -> GeneralistPolicy:
     """Unfreeze the LoRA adapters and the head of a loaded Stage I policy (what Stage I trains), in place."""
     for name, p in policy.named_parameters():
         if "lora_" in name:
             p.requires_grad_(True)
     for name in policy.head_modules():
-        for p in _module_or_parameter(policy, name):
+        for p in head_parameters(policy, name):
             p.requires_grad_(True)
     return policy.train()
 
@@ -130,51 +78,4 @@ def train_from_scratch(episodes: list[Episode], config: StageIConfig, out: str |
     trainer.use_final_weights()
     policy.save_atomic(out / "policy")
     plot_loss(out / "train", out / "loss.png", f"from scratch on {len(episodes)} demo(s)")
-    return policy
-
-
-def stage1_base(folder: Path, meta: dict[str, Any]) -> Path:
-    """The base checkpoint a Stage I policy's config.json names: the shipped generalist ("default"), or the path
-    midas bc was given, relative to the working directory it ran in, else to the policy folder."""
-    if meta["base"] == "default":
-        return DEFAULT_GENERALIST
-    base = Path(meta["base"])
-    return folder / base if not base.is_absolute() and not base.exists() else base
-
-
-def load_stage1(folder: str | Path, base_override: str | Path | None = None) -> GeneralistPolicy:
-    """pi_base^K: the base checkpoint with the saved adapters and head; refuses a base whose weights differ."""
-    folder = Path(folder)
-    meta: dict[str, Any] = json.loads((folder / "config.json").read_text())
-    if meta.get("format_version") != FORMAT_VERSION:
-        raise MidasError(f"{str(folder)!r} is a Stage I policy of format {meta.get('format_version')!r}: expected {FORMAT_VERSION}.")
-    base = Path(base_override) if base_override is not None else stage1_base(folder, meta)
-    policy = GeneralistPolicy.load(base)
-    if file_sha256(base / "model.safetensors") != meta["base_sha256"]:
-        raise MidasError(f"The base checkpoint {str(base)!r} is not the one {str(folder)!r} was trained on:"
-                         " expected weights with SHA-256 " + meta["base_sha256"][:12] + "…")
-    config = StageIConfig(**{k: v for k, v in meta["stage1"].items() if k != "train"})
-    add_lora(policy, config)
-    try:
-        tensors = load_file(str(folder / ADAPTER_FILE))
-    except (OSError, SafetensorError, RuntimeError) as error:
-        raise MidasError(f"Cannot read {str(folder / ADAPTER_FILE)!r} ({error}): expected safetensors adapters.") from None
-    lora = {k[len("lora."):]: v for k, v in tensors.items() if k.startswith("lora.")}
-    result = set_peft_model_state_dict(policy, lora)
-    if getattr(result, "unexpected_keys", None):
-        raise MidasError(f"Adapters in {str(folder)!r} do not fit the base model ({result.unexpected_keys[:3]}).")
-    expected = {k for k in trainable_state(policy) if k.startswith("head.")}
-    head = {k: v for k, v in tensors.items() if k.startswith("head.")}
-    if set(head) != expected:
-        raise MidasError(f"The head weights in {str(folder)!r} do not match the base model: expected {len(expected)} tensors.")
-    with torch.no_grad():
-        for name in policy.head_modules():
-            target = getattr(policy, name)
-            if isinstance(target, torch.nn.Parameter):
-                target.copy_(head[f"head.{name}"])
-            else:
-                target.load_state_dict({k[len(f"head.{name}."):]: v for k, v in head.items() if k.startswith(f"head.{name}.")})
-    for p in policy.parameters():
-        p.requires_grad_(False)
-    policy.eval()
     return policy

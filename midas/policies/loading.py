@@ -1,70 +1,35 @@
 """Load any midas policy folder through a registry keyed by its ``config.json`` type; with no path, the shipped
 generalist.
 
-Every policy folder says what it is in its config.json (``type``); ``LOADERS`` maps each type to the function that
-loads it, named ``module:function`` and imported only when a folder of that type is loaded. The loaders live above
-this layer (Stage I's needs peft, Stage II's the agents, both on top of this one), and the checks that only read a
-folder's type (``midas.inputs``) must not import torch, peft or the agents; an external policy registers its own type
-with :func:`register_loader`.
+Every policy folder says what it is in its config.json (``type``, ``midas.policies.folders``); ``LOADERS`` maps each
+type to the function that loads it, named ``module:function`` and imported only when a folder of that type is loaded
+(Stage I's needs peft, Stage II's the agents). The generalist's and Stage I's loaders are in this layer; Stage II's
+(``midas.algos.stage2_policy``) is the one above it, named here so that any run folder loads (tests/test_imports.py
+allows that one reference by name). An external policy registers its own type with :func:`register_loader`.
 """
 
 from __future__ import annotations
 
 import importlib
-import json
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from midas.errors import MidasError
-
-DEFAULT_GENERALIST = Path(__file__).resolve().parent / "checkpoints" / "generalist-ml45"
-
-GENERALIST_TYPE = "midas-generalist"  # a generalist checkpoint: midas pretrain, or the shipped one
-STAGE1_TYPE = "midas-stage1"  # pi_base^K: LoRA adapters and head on a generalist (midas bc, midas filtered-bc)
-STAGE2_TYPE = "midas-stage2"  # pi_RL^K: a Stage II agent's actor on a frozen pi_base^K (midas rl, midas adapt)
+from midas.policies.folders import (DEFAULT_GENERALIST, GENERALIST_TYPE, RUN_POLICIES, STAGE1_TYPE, STAGE2_TYPE,
+                                    policy_folder, policy_meta)
 
 LOADERS: dict[str, str | Callable[[Path], Any]] = {
     GENERALIST_TYPE: "midas.policies.generalist.model:GeneralistPolicy.load",
-    STAGE1_TYPE: "midas.algos.stage1:load_stage1",
+    STAGE1_TYPE: "midas.policies.stage1_policy:load_stage1",
     STAGE2_TYPE: "midas.algos.stage2_policy:load_stage2",
 }
 """Policy type -> its loader (``module:function``, or the function itself), which takes the policy folder."""
-
-RUN_POLICIES = ("policy", "stage2/policy")
-"""Where a run folder keeps its policy: midas pretrain, bc, rl and filtered-bc in ``policy/``, midas adapt its
-result (the Stage II policy) in ``stage2/policy/``. A run folder's own config.json (midas rl's, filtered-bc's) is the
-run's settings, not a policy: the policy inside comes first."""
 
 
 def register_loader(kind: str, loader: str | Callable[[Path], Any]) -> None:
     """Make folders whose config.json says ``"type": kind`` loadable by :func:`load_policy` (an external policy)."""
     LOADERS[kind] = loader
-
-
-def policy_folder(path: str | Path | None = None) -> Path:
-    """The folder holding the policy's config.json: the policy of a run folder (``RUN_POLICIES``), or ``path`` itself;
-    with no path, the shipped generalist."""
-    given = Path(path) if path is not None else DEFAULT_GENERALIST
-    found = [folder for folder in (*(given / sub for sub in RUN_POLICIES), given) if (folder / "config.json").exists()]
-    folder = found[0] if found else given
-    if not found:
-        where = "the shipped generalist" if path is None else repr(str(folder))
-        raise MidasError(f"No policy at {where} (no config.json): expected a policy folder, or a run folder of midas"
-                         " pretrain, bc, rl, adapt or filtered-bc that has finished.")
-    return folder
-
-
-def policy_meta(path: str | Path | None = None) -> dict[str, Any]:
-    """The policy's config.json (its ``type``; Stage I and II policies also record the ``tasks`` they learned)."""
-    config = policy_folder(path) / "config.json"
-    try:
-        meta = json.loads(config.read_text())
-    except json.JSONDecodeError as error:
-        raise MidasError(f"{str(config)!r} is not valid JSON ({error.msg}).") from None
-    if not isinstance(meta, dict):
-        raise MidasError(f"{str(config)!r} holds no policy description: expected a JSON object with a 'type'.")
-    return meta
 
 
 def load_policy(path: str | Path | None = None):
@@ -90,3 +55,7 @@ def _resolve(loader: str | Callable[[Path], Any]) -> Callable[[Path], Any]:
     for part in name.split("."):
         target = getattr(target, part)
     return target
+
+
+__all__ = ["DEFAULT_GENERALIST", "GENERALIST_TYPE", "LOADERS", "RUN_POLICIES", "STAGE1_TYPE", "STAGE2_TYPE",
+           "load_policy", "policy_folder", "policy_meta", "register_loader"]

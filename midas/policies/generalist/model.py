@@ -27,7 +27,7 @@ from torch import nn
 from midas.errors import MidasError
 from midas.io import atomic_write_json
 from midas.policies.language import LANGUAGE_DIM, InstructionEncoder
-from midas.policies.loading import GENERALIST_TYPE
+from midas.policies.folders import GENERALIST_TYPE
 
 POLICY_TYPE = GENERALIST_TYPE
 FORMAT_VERSION = 1
