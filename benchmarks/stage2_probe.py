@@ -23,6 +23,7 @@ from midas.algos.online import stage2_spec
 from midas.algos.residual import ResidualAgent
 from midas.config import apply_overrides, get_preset
 from midas.data.replay import SuccessBalancedReplay
+from midas.envs.registry import env_spec
 
 
 def r2(x: np.ndarray, y: np.ndarray, train: np.ndarray, test: np.ndarray) -> np.ndarray:
@@ -38,7 +39,8 @@ def main() -> None:
     args = parser.parse_args()
     saved = json.loads((Path(args.run) / "run.json").read_text())
     config = apply_overrides(get_preset(saved["preset"]), saved["set"] or [])
-    replay = SuccessBalancedReplay(stage2_spec(39, 128, (config.env.chunk_size, 4)), config.replay)
+    spec = env_spec(config.env)
+    replay = SuccessBalancedReplay(stage2_spec(spec.state_dim, 128, spec.chunk_shape), config.replay)
     replay.load(Path(args.run) / "state" / "replay")
     arrays = replay.main.arrays()
     n = len(arrays["state"])

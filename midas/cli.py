@@ -67,7 +67,7 @@ def cmd_demos(args: argparse.Namespace) -> int:
     from midas.config import EnvConfig
     from midas.data.episodes import write_episodes
     from midas.envs.experts import collect_demonstrations
-    from midas.envs.metaworld_env import ChunkedMetaWorldEnv
+    from midas.envs.registry import make_env
     from midas.envs.resets import parse_reset
     from midas.envs.tasks import get_task
     from midas.io import ensure_writable_dir
@@ -82,7 +82,7 @@ def cmd_demos(args: argparse.Namespace) -> int:
         raise MidasError(f"Output folder {str(out)!r} already exists: expected a new path (or pass --overwrite).")
     ensure_writable_dir(out.parent)
     reset = parse_reset(args.reset, task.name)
-    env = ChunkedMetaWorldEnv(task.name, reset, EnvConfig(max_episode_steps=args.max_steps), seed=args.seed)
+    env = make_env(task.name, reset, EnvConfig(max_episode_steps=args.max_steps), seed=args.seed)
     start = time.time()
     with tqdm(total=args.num, desc=f"demos {task.name}", unit="demo", disable=args.quiet) as bar:
         result = collect_demonstrations(env, args.num, args.seed, args.max_tries, progress=bar)
@@ -381,7 +381,7 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     from midas.algos.online import check_stage2
     from midas.data.episodes import read_episodes, write_episodes
     from midas.envs.experts import collect_demonstrations
-    from midas.envs.metaworld_env import ChunkedMetaWorldEnv
+    from midas.envs.registry import make_env
     from midas.envs.resets import parse_reset
     from midas.evaluation import EVAL_SEED_OFFSET, evaluate
     from midas.inputs import GENERALIST_TYPE, check_base, demos_fingerprint, policy_fingerprint
@@ -411,7 +411,7 @@ def cmd_adapt(args: argparse.Namespace) -> int:
         demos = out / "demos"
         if collect:
             if not (demos / "meta" / "info.json").exists():
-                env = ChunkedMetaWorldEnv(args.task, reset, config.env, seed=args.seed)
+                env = make_env(args.task, reset, config.env, seed=args.seed)
                 collected = collect_demonstrations(env, int(args.demos), args.seed)
                 env.close()
                 write_episodes(demos, collected.episodes, overwrite=True,

@@ -30,6 +30,8 @@ class EnvConfig:
     """Primitive-step limit of an episode; reaching it truncates (paper: horizon of 500 environment steps)."""
     gamma: float = 0.999
     """Per primitive step discount; a chunk of n steps bootstraps with gamma**n (PARL table: 0.999)."""
+    family: str = "metaworld"
+    """The environment family (benchmark) the tasks belong to, by its registered name (``midas.envs.registry``)."""
 
 
 @dataclass(frozen=True)

@@ -18,10 +18,9 @@ from tqdm import tqdm
 
 from midas.config import EnvConfig
 from midas.data.episodes import Episode
+from midas.envs.base import ChunkedEnv
 from midas.envs.experts import episode_seed
-from midas.envs.metaworld_env import ChunkedMetaWorldEnv
-from midas.envs.resets import ResetDistribution, parse_reset
-from midas.envs.tasks import get_task
+from midas.envs.registry import env_spec, get_family, make_env
 from midas.errors import MidasError
 
 EVAL_SEED_OFFSET = 1000  # evaluation seed = run seed + 1000: never the resets a run trained on
@@ -57,25 +56,28 @@ class EvalResult:
         return asdict(self)
 
 
-def evaluate(policy, task: str, episodes: int = 50, reset: ResetDistribution | str = "full", seed: int = 0,
+def evaluate(policy, task: str, episodes: int = 50, reset: Any = "full", seed: int = 0,
              env_config: EnvConfig | None = None, instruction: str | None = None, num_envs: int = 10,
              quiet: bool = False, record: list[Episode] | None = None) -> EvalResult:
-    """Run ``episodes`` episodes of ``policy`` (anything with ``sample(obs, noise)``) on ``task``.
+    """Run ``episodes`` episodes of ``policy`` (anything with ``sample(obs, noise)``) on ``task`` of the family
+    ``env_config`` names, from ``reset`` (one of the family's reset distributions, or its spec).
 
     With ``record`` given, every episode is appended to it as an :class:`Episode` (source "rollout"), in episode order.
     """
-    spec = get_task(task)
+    env_config = env_config or EnvConfig()
+    family = get_family(env_config)
+    spec = family.get_task(task)
     if episodes <= 0:
         raise MidasError(f"Number of evaluation episodes is {episodes}: expected a positive integer.")
     if not 0 <= seed < 2**32:
         raise MidasError(f"Evaluation seed is {seed}: expected an integer from 0 to 2**32 - 1.")
-    reset = parse_reset(reset, spec.name) if isinstance(reset, str) else reset
-    env_config = env_config or EnvConfig()
-    if tuple(policy.noise_shape) != (env_config.chunk_size, 4):
-        raise MidasError(f"The policy makes chunks of shape {tuple(policy.noise_shape)}: expected"
-                         f" ({env_config.chunk_size}, 4) for this environment.")
+    reset = family.parse_reset(reset, spec.name) if isinstance(reset, str) else reset
+    chunk_shape = env_spec(env_config).chunk_shape
+    if tuple(policy.noise_shape) != chunk_shape:
+        raise MidasError(f"The policy makes chunks of shape {tuple(policy.noise_shape)}: expected {chunk_shape} for"
+                         " this environment.")
     started = time.time()
-    envs = [ChunkedMetaWorldEnv(spec.name, reset, env_config, instruction=instruction, seed=seed)
+    envs = [make_env(spec.name, reset, env_config, instruction=instruction, seed=seed)
             for _ in range(min(num_envs, episodes))]
     successes = [False] * episodes
     lengths = [0] * episodes
@@ -131,8 +133,8 @@ def evaluate(policy, task: str, episodes: int = 50, reset: ResetDistribution | s
         successes=successes, lengths=lengths, seconds=round(time.time() - started, 2))
 
 
-def _episode(env: ChunkedMetaWorldEnv, slot: dict[str, Any]) -> Episode:
-    return Episode(task=env.task.name, instruction=env.instruction, states=np.asarray(slot["states"]),
+def _episode(env: ChunkedEnv, slot: dict[str, Any]) -> Episode:
+    return Episode(task=env.task_name, instruction=env.instruction, states=np.asarray(slot["states"]),
                    actions=np.asarray(slot["actions"]), successes=np.asarray(slot["successes"]),
                    reset=env.reset_distribution.describe(), config=np.asarray(slot["config"]), seed=slot["seed"],
                    source="rollout")

@@ -166,3 +166,11 @@ def test_the_reader_sees_lazy_and_by_name_imports():
     assert GRAPH["midas.cli"]["midas.algos.online"] == "lazy import"
     assert GRAPH["midas.policies.loading"]["midas.algos.stage2_policy"] == "by name"
     assert GRAPH["midas.algos.online"]["midas.envs"] == "package"
+
+
+def test_above_the_env_layer_environments_come_from_the_registry():
+    """Shapes and environments come from ``midas.envs.registry`` (``env_spec``, ``make_env``): nothing above the
+    substrate imports a family's own module."""
+    family_modules = ("midas.envs.metaworld_env", "midas.envs.gym_env")
+    direct = [f"{s} -> {t}" for s, t, _ in edges() if t in family_modules and layer(s) > layer("midas.envs")]
+    assert not direct, "family modules imported above the env layer:\n" + "\n".join(direct)

@@ -10,16 +10,22 @@ from midas.algos.agent import Agent
 from midas.algos.dice_rl import DiceRLAgent
 from midas.algos.dsrl import DSRLAgent
 from midas.algos.residual import ResidualAgent
-from midas.envs.metaworld_env import PROPRIO_DIM
+from midas.envs.registry import env_spec
 from midas.errors import MidasError
 
 AGENT_SECTIONS = {"midas": "stage2", "dice-rl": "dice_rl", "dsrl": "dsrl"}
 """Each algorithm of ``stage2.algorithm`` and the config section that holds its update settings."""
 
 
+def proprio_state(config) -> slice | None:
+    """The environment's proprioceptive part of the state (``EnvSpec.proprio``) that follows the embedding in the
+    learners' state with ``stage2.proprio_state``, or None without it."""
+    return env_spec(config.env).proprio_state if config.stage2.proprio_state else None
+
+
 def proprio_dim(config) -> int:
     """How many proprioceptive values follow the embedding in the learners' state (0 without ``proprio_state``)."""
-    return PROPRIO_DIM if config.stage2.proprio_state else 0
+    return env_spec(config.env).proprio_dim if config.stage2.proprio_state else 0
 
 
 def make_agent(config, embed_dim: int, chunk_shape: tuple[int, int]) -> Agent:

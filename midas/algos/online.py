@@ -33,15 +33,14 @@ import torch
 from safetensors.torch import load_file, save_file
 from tqdm import tqdm
 
-from midas.algos.algorithms import make_agent, proprio_dim
+from midas.algos.algorithms import make_agent, proprio_dim, proprio_state
 from midas.algos.stage2_policy import AdaptedPolicy, FrozenBase, base_fingerprint, save_stage2_policy
 from midas.checkpoint import load_optimizer_state, optimizer_state
 from midas.config import Config
 from midas.data.episodes import Episode
 from midas.data.replay import SuccessBalancedReplay, chunk_transition_spec, episode_to_chunks, returns_to_go
 from midas.envs.experts import episode_seed
-from midas.envs.metaworld_env import ChunkedMetaWorldEnv
-from midas.envs.resets import ResetDistribution
+from midas.envs.registry import env_spec, make_env
 from midas.errors import MidasError
 from midas.evaluation import EVAL_SEED_OFFSET, evaluate
 from midas.io import atomic_directory, atomic_write_json, keep_lines
@@ -68,11 +67,10 @@ def with_features(transitions: dict[str, np.ndarray], base: FrozenBase, instruct
 
 
 def check_chunk_shape(base_policy, config: Config) -> tuple[int, int]:
-    """The base policy's chunk shape [C, A], refused unless it is the environment's."""
-    shape = tuple(base_policy.noise_shape)
-    if shape != (config.env.chunk_size, 4):
-        raise MidasError(f"The base policy makes chunks of shape {shape}: expected ({config.env.chunk_size}, 4) for"
-                         " this environment.")
+    """The base policy's chunk shape [C, A], refused unless it is the environment's (``env_spec``)."""
+    shape, expected = tuple(base_policy.noise_shape), env_spec(config.env).chunk_shape
+    if shape != expected:
+        raise MidasError(f"The base policy makes chunks of shape {shape}: expected {expected} for this environment.")
     return shape
 
 
@@ -101,20 +99,20 @@ class Counters:
 class Stage2Run:
     """One Stage II run of MiDAS in ``run_dir`` (created, or resumed if it holds a state)."""
 
-    def __init__(self, base_policy, task: str, reset: ResetDistribution, demos: list[Episode], config: Config,
+    def __init__(self, base_policy, task: str, reset: Any, demos: list[Episode], config: Config,
                  run_dir: str | Path, seed: int, quiet: bool = False, provenance: dict[str, Any] | None = None):
         self.config, self.seed, self.quiet = config, seed, quiet
         self.provenance = provenance or capture()  # this invocation's: the commit and load behind what it writes
         self.run_dir = Path(run_dir)
-        self.base = FrozenBase(base_policy, config.stage2.proprio_state)
+        self.base = FrozenBase(base_policy, proprio_state(config))
         self.chunk_shape = check_chunk_shape(base_policy, config)
         self.base_sha256 = base_fingerprint(base_policy)  # what policy/ will name as its base
-        self.env = ChunkedMetaWorldEnv(task, reset, config.env, seed=seed)
-        self.task, self.reset = self.env.task.name, reset
+        self.env = make_env(task, reset, config.env, seed=seed)
+        self.task, self.reset = self.env.task_name, reset
         torch.manual_seed(seed)
         self.rng = np.random.default_rng(seed)
         self.agent = make_agent(config, base_policy.embed_dim, self.chunk_shape)
-        self.replay = SuccessBalancedReplay(stage2_spec(39, base_policy.embed_dim + proprio_dim(config),
+        self.replay = SuccessBalancedReplay(stage2_spec(self.env.spec.state_dim, base_policy.embed_dim + proprio_dim(config),
                                                               self.chunk_shape), config.replay)
         self.counters = Counters(next_eval=0, next_checkpoint=config.stage2.checkpoint_every)
         if (self.run_dir / "state" / "state.json").exists():

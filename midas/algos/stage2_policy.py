@@ -27,9 +27,8 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from midas.algos.agent import Agent
-from midas.algos.algorithms import AGENT_SECTIONS, make_agent
+from midas.algos.algorithms import AGENT_SECTIONS, make_agent, proprio_state
 from midas.config import Config
-from midas.envs.metaworld_env import PROPRIO_STATE
 from midas.errors import MidasError
 from midas.inputs import policy_fingerprint
 from midas.io import atomic_directory, atomic_write_json
@@ -41,10 +40,10 @@ REQUIRED = ("algorithm", "config", "chunk_shape", "embed_dim", "base", "base_sha
 
 
 class FrozenBase:
-    """pi_base^K, frozen: per observation batch, the learners' state (its embedding, then the proprioceptive state
-    when ``proprio_state``) and one base chunk."""
+    """pi_base^K, frozen: per observation batch, the learners' state (its embedding, then the proprioceptive part of
+    the state when ``proprio_state``, a slice of it: ``algorithms.proprio_state``) and one base chunk."""
 
-    def __init__(self, policy, proprio_state: bool = False):
+    def __init__(self, policy, proprio_state: slice | None = None):
         self.policy = policy.eval()
         self.proprio_state = proprio_state
         for p in policy.parameters():
@@ -52,11 +51,13 @@ class FrozenBase:
 
     @torch.no_grad()
     def embed(self, obs: dict) -> torch.Tensor:
-        """[B, D] pi_base^K's mean-pooled embedding, or [B, D + 4] with the hand position and gripper opening."""
+        """[B, D] pi_base^K's mean-pooled embedding, or [B, D + P] with the proprioceptive state (Meta-World: the
+        hand position and gripper opening)."""
         embedding = self.policy.embed(obs)
-        if not self.proprio_state:
+        if self.proprio_state is None:
             return embedding
-        return torch.cat([embedding, torch.as_tensor(obs["state"], dtype=embedding.dtype)[:, PROPRIO_STATE]], dim=-1)
+        return torch.cat([embedding, torch.as_tensor(obs["state"], dtype=embedding.dtype)[:, self.proprio_state]],
+                         dim=-1)
 
     @torch.no_grad()
     def features(self, states: np.ndarray, instruction: str,
@@ -111,7 +112,8 @@ def save_stage2_policy(folder: Path, agent: Agent, config: Config, base_policy, 
     reference = "default" if base == DEFAULT_GENERALIST.resolve() else os.path.relpath(base, folder.resolve())
     meta = {"type": STAGE2_TYPE, "format_version": FORMAT_VERSION, "algorithm": config.stage2.algorithm,
             "config": {section: config.to_dict()[section]}, "chunk_shape": list(base_policy.noise_shape),
-            "embed_dim": base_policy.embed_dim, "proprio_state": config.stage2.proprio_state, "base": reference,
+            "embed_dim": base_policy.embed_dim, "proprio_state": config.stage2.proprio_state,
+            "env_family": config.env.family, "base": reference,
             "base_sha256": base_sha256, **record}
     with atomic_directory(folder, overwrite=True) as tmp:
         save_file({k: v.detach().contiguous() for k, v in agent.tensors(agent.acting_modules()).items()},
@@ -136,12 +138,13 @@ def load_stage2(folder: str | Path) -> AdaptedPolicy:
     if tuple(base_policy.noise_shape) != chunk_shape or base_policy.embed_dim != meta["embed_dim"]:
         raise MidasError(f"The base policy of {str(folder)!r} makes chunks {tuple(base_policy.noise_shape)} and"
                          f" embeddings of {base_policy.embed_dim}: expected {chunk_shape} and {meta['embed_dim']}.")
-    proprio_state = bool(meta.get("proprio_state", False))  # absent in folders written before the option
-    config = Config.from_dict({"stage2": {"algorithm": meta["algorithm"], "proprio_state": proprio_state}}
-                              | meta["config"])
+    proprio = bool(meta.get("proprio_state", False))  # absent in folders written before the option
+    family = meta.get("env_family", "metaworld")  # absent in folders written before families
+    config = Config.from_dict({"env": {"family": family}, "stage2": {"algorithm": meta["algorithm"],
+                                                                     "proprio_state": proprio}} | meta["config"])
     agent = make_agent(config, meta["embed_dim"], chunk_shape)
     _load_actor(agent, folder / ACTOR_FILE)
-    return AdaptedPolicy(FrozenBase(base_policy, proprio_state), agent, deterministic=True)
+    return AdaptedPolicy(FrozenBase(base_policy, proprio_state(config)), agent, deterministic=True)
 
 
 def _load_base(folder: Path, reference: str, fingerprint: str):

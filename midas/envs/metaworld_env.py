@@ -15,6 +15,7 @@ import mujoco
 import numpy as np
 
 from midas.config import EnvConfig
+from midas.envs.base import EnvFamily, EnvSpec
 from midas.envs.resets import ResetDistribution, parse_reset, task_variation
 from midas.envs.tasks import TaskSpec, get_task
 from midas.errors import MidasError
@@ -79,6 +80,14 @@ class ChunkedMetaWorldEnv:
         self._reference_drift: np.ndarray | None = None
 
     # -- properties -------------------------------------------------------------------------------------------------
+    @property
+    def spec(self) -> EnvSpec:
+        return metaworld_spec(self.config)
+
+    @property
+    def task_name(self) -> str:
+        return self.task.name
+
     @property
     def chunk_shape(self) -> tuple[int, int]:
         """Shape of one MDP action: ``(C, A)``."""
@@ -247,3 +256,13 @@ class ChunkedMetaWorldEnv:
 
     def close(self) -> None:
         self.raw.close()
+
+
+def metaworld_spec(config: EnvConfig) -> EnvSpec:
+    """Meta-World's shapes: the 39-d goal-observable state, 4-d actions (hand xyz, gripper), chunks of C."""
+    return EnvSpec("metaworld", STATE_DIM, ACTION_DIM, config.chunk_size, (PROPRIO_STATE.start, PROPRIO_STATE.stop))
+
+
+METAWORLD = EnvFamily("metaworld", make=ChunkedMetaWorldEnv, spec=metaworld_spec, get_task=get_task,
+                      parse_reset=parse_reset)
+"""Meta-World v3 as the first environment family (``midas.envs.registry``)."""

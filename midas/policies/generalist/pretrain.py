@@ -26,7 +26,7 @@ from tqdm import tqdm
 from midas.config import EnvConfig, PretrainConfig
 from midas.data.episodes import Episode, read_episodes, write_episodes
 from midas.envs.experts import collect_demonstrations
-from midas.envs.metaworld_env import ChunkedMetaWorldEnv
+from midas.envs.registry import make_env
 from midas.envs.resets import FullReset
 from midas.envs.tasks import TASKS
 from midas.evaluation import EvalResult, evaluate
@@ -49,7 +49,7 @@ def collect_task_demos(out: Path, task: str, num: int, seed: int, env_config: En
         episodes = read_episodes(folder)
         if len(episodes) >= num:
             return episodes[:num]
-    env = ChunkedMetaWorldEnv(task, FullReset(), env_config, seed=seed)
+    env = make_env(task, FullReset(), env_config, seed=seed)
     result = collect_demonstrations(env, num, task_seed(seed, task))
     env.close()
     write_episodes(folder, result.episodes, overwrite=True,

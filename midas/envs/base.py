@@ -1,0 +1,87 @@
+"""What every environment family offers the layers above it: the chunked-env protocol, its spec, and the family record.
+
+A family is a benchmark (Meta-World now, LIBERO later) whose tasks run as the chunked MDP: one step is a chunk [C, A]
+of primitive actions executed open-loop, reward -1 per chunk and 0 for the chunk that reaches success, which ends the
+episode (``terminated``); the step limit truncates. Observations are ``{"state": float32[state_dim], "instruction":
+str}``. Everything above ``midas.envs`` reads shapes from :class:`EnvSpec` (and the policy), and builds environments
+through the registry (``midas.envs.registry.make_env``), never from a family's constants or classes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from midas.config import EnvConfig
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """The shapes of a family's environments under an :class:`EnvConfig`."""
+
+    family: str
+    state_dim: int
+    """``obs["state"]`` is float32[state_dim]."""
+    action_dim: int
+    """A primitive action's size A (values in [-1, 1])."""
+    chunk_size: int
+    """C: primitive actions per step (``EnvConfig.chunk_size``)."""
+    proprio: tuple[int, int]
+    """[start, stop) of the robot's proprioceptive part of the state (Meta-World: hand position and gripper)."""
+
+    @property
+    def chunk_shape(self) -> tuple[int, int]:
+        """One MDP action: ``(C, A)``."""
+        return (self.chunk_size, self.action_dim)
+
+    @property
+    def proprio_state(self) -> slice:
+        return slice(*self.proprio)
+
+    @property
+    def proprio_dim(self) -> int:
+        return self.proprio[1] - self.proprio[0]
+
+
+class ChunkedEnv(Protocol):
+    """One task of a family as the chunked MDP (``midas.envs.metaworld_env.ChunkedMetaWorldEnv`` is the first)."""
+
+    spec: EnvSpec
+    task_name: str
+    instruction: str
+    """The language instruction every observation carries."""
+    reset_distribution: Any
+    """Where episodes start; ``describe()`` gives the JSON stored with each episode."""
+    steps: int
+    """Primitive steps taken in the current episode."""
+
+    def reset(self, seed: int | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
+        """``(obs, info)``; ``info["config"]`` is the initial configuration (a float vector). A seed restarts the
+        stream of initial configurations, so the same seed gives the same sequence on later resets."""
+        ...
+
+    def step_chunk(self, chunk: np.ndarray) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
+        """Execute ``chunk [C, A]``: ``(obs, reward, terminated, truncated, info)``, terminated meaning success;
+        ``info``: ``success``, ``steps`` (primitive actions executed), ``discount`` (gamma ** steps) and the per-step
+        ``step_states [steps, state_dim]``, ``step_actions [steps, A]``, ``step_success [steps]``."""
+        ...
+
+    def close(self) -> None: ...
+
+
+@dataclass(frozen=True)
+class EnvFamily:
+    """A benchmark registered by name (``midas.envs.registry``; ``env.family`` in the config picks it)."""
+
+    name: str
+    make: Callable[..., ChunkedEnv]
+    """``make(task, reset, config, instruction=None, seed=0)``: one environment of ``task``."""
+    spec: Callable[[EnvConfig], EnvSpec]
+    """Its environments' shapes under a config, without building one."""
+    get_task: Callable[[str], Any]
+    """A task by name (with ``name`` and ``instruction``), refusing unknown names in one sentence."""
+    parse_reset: Callable[[str, str], Any]
+    """A command-line reset spec (``full``, ...) for a task, as a reset distribution of this family."""
