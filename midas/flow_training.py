@@ -6,7 +6,6 @@ gradient-norm clipping, an optional EMA of the weights, a loss curve in ``metric
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from collections.abc import Sequence
@@ -24,7 +23,7 @@ from midas.checkpoint import (load_optimizer_state, load_state, numpy_rng_state,
 from midas.config import FlowTrainConfig
 from midas.data.episodes import Episode
 from midas.errors import MidasError
-from midas.io import atomic_write_text
+from midas.runs import MetricsLog
 
 
 @dataclass
@@ -109,6 +108,7 @@ class FlowTrainer:
         check_train_config(config)
         self.model, self.data, self.config = model, data, config
         self.run_dir = Path(run_dir)
+        self.metrics = MetricsLog(self.run_dir / "metrics.jsonl")  # one row per log_every steps
         self.params = {name: p for name, p in model.named_parameters() if p.requires_grad}
         if not self.params:
             raise MidasError("The model has no trainable parameters: expected some with requires_grad.")
@@ -150,10 +150,7 @@ class FlowTrainer:
         torch.set_rng_state(tensors["rng.torch"])
         restore_numpy_rng(self.rng, state["numpy_rng"])
         self.step, self.seconds = int(state["step"]), float(state["seconds"])
-        metrics = self.run_dir / "metrics.jsonl"
-        if metrics.exists():  # drop lines logged after the saved state
-            lines = [line for line in metrics.read_text().splitlines() if line and json.loads(line)["step"] <= self.step]
-            atomic_write_text(metrics, "".join(line + "\n" for line in lines))
+        self.metrics.keep(lambda row: row["step"] <= self.step)  # drop the rows logged after the saved state
 
     # -- loop ----------------------------------------------------------------------------------------------------------
     def train(self, desc: str = "train", quiet: bool = False) -> None:
@@ -162,8 +159,7 @@ class FlowTrainer:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.model.train()
         window: list[float] = []
-        with tqdm(total=config.steps, initial=self.step, desc=desc, unit="step", disable=quiet) as bar, \
-                (self.run_dir / "metrics.jsonl").open("a") as log:
+        with tqdm(total=config.steps, initial=self.step, desc=desc, unit="step", disable=quiet) as bar:
             while self.step < config.steps:
                 started = time.perf_counter()
                 lr = learning_rate(self.step, config)
@@ -186,8 +182,7 @@ class FlowTrainer:
                 bar.update(1)
                 if self.step % config.log_every == 0 or self.step == config.steps:
                     mean = float(np.mean(window))
-                    log.write(json.dumps({"step": self.step, "loss": mean, "lr": lr, "seconds": round(self.seconds, 2)}) + "\n")
-                    log.flush()
+                    self.metrics.append({"step": self.step, "loss": mean, "lr": lr, "seconds": round(self.seconds, 2)})
                     bar.set_postfix(loss=f"{mean:.4f}")
                     window = []
                 if self.step % config.checkpoint_every == 0 or self.step == config.steps:
@@ -205,8 +200,7 @@ class FlowTrainer:
 
 
 def read_metrics(run_dir: str | Path) -> list[dict[str, Any]]:
-    path = Path(run_dir) / "metrics.jsonl"
-    return [json.loads(line) for line in path.read_text().splitlines() if line] if path.exists() else []
+    return MetricsLog(Path(run_dir) / "metrics.jsonl").rows()
 
 
 def plot_loss(run_dir: str | Path, out: str | Path, title: str) -> None:

@@ -250,8 +250,7 @@ def test_warmup_actor_source_decides_which_batches_the_offline_warmup_actor_sees
     actor_update = run.agent.warmup_actor_update
     rows_from_success = []
     run.agent.warmup_actor_update = lambda b: rows_from_success.append(b["from_success"].mean().item()) or actor_update(b)
-    with (tmp_path / "log.jsonl").open("w") as run.log:
-        run._warmup("warmup", 2, 1, "mixed", run.agent.warmup_actor_source, "warmup")
+    run._warmup("warmup", 2, 1, "mixed", run.agent.warmup_actor_source, "warmup")
     assert drawn == ["mixed", source] * 2
     assert (min(rows_from_success) == 1.0) == (source == "success")
     with pytest.raises(MidasError, match="stage2.warmup_actor_source"):

@@ -20,13 +20,11 @@ from __future__ import annotations
 import dataclasses
 import json
 import shutil
-import time
 from pathlib import Path
 from typing import Any
 
 from tqdm import tqdm
 
-from midas.algos.online import plot_learning_curve
 from midas.algos.stage1 import make_trainable
 from midas.policies.stage1_policy import load_stage1, save_stage1_policy, stage1_base
 from midas.config import Config, FlowTrainConfig
@@ -35,8 +33,9 @@ from midas.envs.resets import ResetDistribution
 from midas.errors import MidasError
 from midas.evaluation import EVAL_SEED_OFFSET, evaluate
 from midas.flow_training import ChunkDataset, FlowTrainer
-from midas.io import atomic_directory, atomic_write_json, keep_lines
+from midas.io import atomic_directory, atomic_write_json
 from midas.provenance import capture, finish, record_resume
+from midas.runs import RunLog, plot_learning_curve
 
 COLLECT_SEED_OFFSET = 10_000  # round r collects with seed 10,000 (r + 1) + run seed: never an evaluation seed
 
@@ -76,20 +75,23 @@ class FilteredBCRun:
         # wall_seconds: the finished rounds' wall-clock, summed over resumed invocations (like the online loop's)
         self.state: dict[str, Any] = {"round": 0, "env_steps": 0, "primitive_steps": 0, "episodes": 0, "kept": 0,
                                       "wall_seconds": 0.0}
+        self.log = RunLog(self.run_dir, lambda: {
+            "env_steps": self.state["env_steps"], "primitive_steps": self.state["primitive_steps"],
+            "episode": self.state["episodes"], "round": self.state["round"]})
         if self.state_path.exists():
             self.state = {"wall_seconds": 0.0, **json.loads(self.state_path.read_text())}
             if "metrics_lines" in self.state:  # drop the rows of an uncommitted round (older runs kept no count)
-                keep_lines(self.run_dir / "metrics.jsonl", self.state["metrics_lines"])
+                self.log.cut(self.state["metrics_lines"])
             if self.state["round"] > 0:
                 self._publish(self.state["round"] - 1)
             record_resume(self.run_dir / "config.json", self.provenance)
         else:  # a new run, or one interrupted in its first round: it starts over, and so does its log
             self.run_dir.mkdir(parents=True, exist_ok=True)
-            keep_lines(self.run_dir / "metrics.jsonl", 0)
+            self.log.cut(0)
             atomic_write_json(self.run_dir / "config.json", {"task": task, "seed": seed, "reset": reset.describe(),
                                                             "demos": len(demos), "config": config.to_dict(),
                                                             "provenance": self.provenance})
-        self._clock = time.monotonic()  # wall_seconds counts from here, on top of the saved value on resume
+        self.log.start_clock(self.state["wall_seconds"])  # on top of the saved value on resume
 
     def policy_folder(self) -> Path:
         return self.run_dir / "policy" if self.state["round"] > 0 else self.stage1_folder
@@ -100,19 +102,18 @@ class FilteredBCRun:
         kept = read_episodes(folder) if (folder / "meta" / "info.json").exists() else []
         return kept[:self.state["kept"]]
 
-    def _log(self, row: dict[str, Any]) -> None:
-        row = {"env_steps": self.state["env_steps"], "primitive_steps": self.state["primitive_steps"],
-               "episode": self.state["episodes"], "round": self.state["round"],
-               "wall_s": round(self.wall_seconds(), 1), **row}
-        with (self.run_dir / "metrics.jsonl").open("a") as log:
-            log.write(json.dumps(row) + "\n")
-
     def wall_seconds(self) -> float:
-        return self.state["wall_seconds"] + time.monotonic() - self._clock
+        """The finished rounds' wall-clock and this round's so far, summed over invocations (``runs.RunLog``)."""
+        return self.log.seconds()
 
     def _evaluate(self, policy, episodes: int) -> dict[str, Any]:
         return evaluate(policy, self.task, episodes, self.reset, seed=EVAL_SEED_OFFSET + self.seed,
                         env_config=self.config.env, quiet=True).to_dict()
+
+    def _curve_evaluation(self, policy) -> None:
+        result = self._evaluate(policy, self.config.stage2.curve_eval_episodes)
+        self.log.log({"phase": "eval", "success_rate": result["success_rate"], "ci95": result["ci95"],
+                      "mean_length": result["mean_length"]})
 
     def train(self) -> dict[str, Any]:
         f = self.config.filtered_bc
@@ -131,7 +132,7 @@ class FilteredBCRun:
         f, r = self.config.filtered_bc, self.state["round"]
         policy = load_stage1(self.policy_folder())
         if r == 0:
-            self._log({"phase": "eval", **_curve_point(self._evaluate(policy, self.config.stage2.curve_eval_episodes))})
+            self._curve_evaluation(policy)
         rollouts: list[Episode] = []
         evaluate(policy, self.task, f.rollouts_per_round, self.reset, seed=COLLECT_SEED_OFFSET * (r + 1) + self.seed,
                  env_config=self.config.env, quiet=True, record=rollouts)
@@ -152,14 +153,13 @@ class FilteredBCRun:
                                                                                  for ep in rollouts),
                           primitive_steps=self.state["primitive_steps"] + sum(ep.length for ep in rollouts),
                           episodes=self.state["episodes"] + len(rollouts), kept=len(kept))
-        self._log({"phase": "round", "round_successes": sum(ep.success for ep in rollouts), "kept": len(kept)})
+        self.log.log({"phase": "round", "round_successes": sum(ep.success for ep in rollouts), "kept": len(kept)})
         if (r + 1) % f.eval_every_rounds == 0 or r + 1 == f.rounds:
-            self._log({"phase": "eval", **_curve_point(self._evaluate(policy, self.config.stage2.curve_eval_episodes))})
+            self._curve_evaluation(policy)
         if kept:
             write_episodes(self.run_dir / "successes", kept, overwrite=True)  # read back up to the committed count
         save_stage1_policy(policy, meta, train_dir / "policy")
-        self.state["wall_seconds"], self._clock = self.wall_seconds(), time.monotonic()
-        self.state["metrics_lines"] = len((self.run_dir / "metrics.jsonl").read_text().splitlines())
+        self.state.update(self.log.commit())  # wall_seconds and metrics_lines
         atomic_write_json(self.state_path, self.state)  # the commit
         self._publish(r)
 
@@ -179,6 +179,3 @@ class FilteredBCRun:
             atomic_write_json(path, result | {"provenance": finish(self.provenance)})
         return json.loads(path.read_text())
 
-
-def _curve_point(result: dict[str, Any]) -> dict[str, Any]:
-    return {"success_rate": result["success_rate"], "ci95": result["ci95"], "mean_length": result["mean_length"]}

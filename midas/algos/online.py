@@ -1,8 +1,9 @@
 """The one online loop of Stage II (Algorithm 1, lines 3-24), shared by MiDAS and the RL baselines (DICE-RL, DSRL).
 
-The algorithm (``stage2.algorithm``, see ``midas.algos.agent``) sizes the phases and supplies the acting and the
-updates; the loop is the same for all. Phases, each resumable from the run folder (a checkpoint is taken at episode
-ends and every so many warmup steps)::
+The algorithm (``stage2.algorithm``, see ``midas.algos.agent`` and ``algorithms``) sizes the phases and supplies the
+acting and the updates; the loop is the same for all. ``Stage2Run.train`` runs the phases in order, one method each
+(``collect``, ``warmup``, ``online``), each resumable from the run folder (a checkpoint is taken at phase changes,
+episode ends and every so many warmup steps; the metrics log and wall-clock are ``midas.runs.RunLog``)::
 
     collect   (first, if the algorithm asks: a demo warmup, warmup updates on the K demonstrations alone) then
               roll out pi_base^K for the schedule's collect chunks; B_warm = demos + rollouts (B and B_succ start
@@ -23,7 +24,6 @@ once finished, ``policy/`` (the actor and a reference to pi_base^K: ``midas.algo
 from __future__ import annotations
 
 import json
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -43,8 +43,9 @@ from midas.envs.experts import episode_seed
 from midas.envs.registry import env_spec, make_env
 from midas.errors import MidasError
 from midas.evaluation import EVAL_SEED_OFFSET, evaluate
-from midas.io import atomic_directory, atomic_write_json, keep_lines
+from midas.io import atomic_directory, atomic_write_json
 from midas.provenance import capture, finish, record_resume
+from midas.runs import RunLog, plot_learning_curve
 
 
 def stage2_spec(state_dim: int, embed_dim: int, chunk_shape: tuple[int, int]):
@@ -112,31 +113,40 @@ class Stage2Run:
         torch.manual_seed(seed)
         self.rng = np.random.default_rng(seed)
         self.agent = make_agent(config, base_policy.embed_dim, self.chunk_shape)
-        self.replay = SuccessBalancedReplay(stage2_spec(self.env.spec.state_dim, base_policy.embed_dim + proprio_dim(config),
-                                                              self.chunk_shape), config.replay)
+        learner_state_dim = base_policy.embed_dim + proprio_dim(config)
+        self.replay = SuccessBalancedReplay(stage2_spec(self.env.spec.state_dim, learner_state_dim, self.chunk_shape),
+                                            config.replay)
         self.counters = Counters(next_eval=0, next_checkpoint=config.stage2.checkpoint_every)
+        self.log = RunLog(self.run_dir, lambda: {
+            "env_steps": self.counters.env_steps, "online_env_steps": self.counters.online_env_steps,
+            "primitive_steps": self.counters.primitive_steps, "episode": self.counters.episodes})
         if (self.run_dir / "state" / "state.json").exists():
             self._load()
             if self.counters.phase == "done" and self.counters.online_env_steps < config.stage2.online_env_steps:
                 self._reopen()
             record_resume(self.run_dir / "config.json", self.provenance)
         else:  # a new run, or one interrupted before its first checkpoint: it starts over, and so does its log
-            keep_lines(self.run_dir / "metrics.jsonl", 0)
-            for episode in demos:
-                if not episode.success or episode.task != self.task:
-                    raise MidasError(f"A demonstration ({episode.task}, seed {episode.seed}) is not a success of"
-                                     f" {self.task}: expected successful demos of the task.")
-                if not self.agent.uses_demos:
-                    continue
-                transitions = with_features(episode_to_chunks(episode, config.env, self.agent.demo_chunk_stride),
-                                            self.base, self.env.instruction)
-                if self.agent.demos_in_main:
-                    self.replay.main.add(transitions)
-                self.replay.success.add(transitions)
-            atomic_write_json(self.run_dir / "config.json", {"task": self.task, "seed": seed,
-                                                            "reset": reset.describe(), "demos": len(demos),
-                                                            "config": config.to_dict(), "provenance": self.provenance})
-        self._clock = time.monotonic()  # wall_seconds counts from here, on top of the checkpoint's value on resume
+            self._start(demos)
+        self.log.start_clock(self.counters.wall_seconds)  # on top of the checkpoint's seconds when resumed
+
+    def _start(self, demos: list[Episode]) -> None:
+        """A new run: an empty log, the demonstrations in the replay as the agent wants them, and ``config.json``."""
+        self.log.cut(0)
+        for episode in demos:
+            if not episode.success or episode.task != self.task:
+                raise MidasError(f"A demonstration ({episode.task}, seed {episode.seed}) is not a success of"
+                                 f" {self.task}: expected successful demos of the task.")
+            if not self.agent.uses_demos:
+                continue
+            transitions = with_features(episode_to_chunks(episode, self.config.env, self.agent.demo_chunk_stride),
+                                        self.base, self.env.instruction)
+            if self.agent.demos_in_main:
+                self.replay.main.add(transitions)
+            self.replay.success.add(transitions)
+        atomic_write_json(self.run_dir / "config.json", {"task": self.task, "seed": self.seed,
+                                                        "reset": self.reset.describe(), "demos": len(demos),
+                                                        "config": self.config.to_dict(),
+                                                        "provenance": self.provenance})
 
     # -- data ----------------------------------------------------------------------------------------------------------
     def _batch(self, source: str = "mixed") -> dict[str, torch.Tensor]:
@@ -199,68 +209,87 @@ class Stage2Run:
         out["mc_return"] = returns_to_go(out["reward"], out["discount"])
         return out
 
-    # -- phases --------------------------------------------------------------------------------------------------------
+    # -- the loop ------------------------------------------------------------------------------------------------------
     def train(self) -> dict[str, Any]:
-        c, plan = self.config.stage2, self.agent.schedule
+        """Run the phases from where the run stands, then write ``policy/``, the curve and the final evaluation."""
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        with (self.run_dir / "metrics.jsonl").open("a") as self.log:
-            if self.counters.phase == "collect":
-                if self.counters.env_steps == 0:
-                    self._demo_warmup(plan)
-                with tqdm(total=plan.collect_env_steps, initial=min(self.counters.env_steps, plan.collect_env_steps),
-                          desc="collect B_warm", unit="chunk", disable=self.quiet) as bar:
-                    while self.counters.env_steps < plan.collect_env_steps:
-                        before = self.counters.env_steps
-                        result = self.run_episode(use_actor=False)
-                        self._log({"phase": "collect", **result})
-                        bar.update(self.counters.env_steps - before)
-                self.counters.phase = "warmup"
-                self._save()
-            if self.counters.phase == "warmup":
-                self._warmup("warmup", plan.warmup_steps, plan.warmup_updates, "mixed",
-                             self.agent.warmup_actor_source, "offline warmup")
-                self.counters.phase = "online"
-                self._save()
-            if self.counters.phase == "online":
-                with tqdm(total=c.online_env_steps, initial=self.counters.online_env_steps, desc="online RL",
-                          unit="chunk", disable=self.quiet) as bar:
-                    while self.counters.online_env_steps < c.online_env_steps:
-                        if self.counters.online_env_steps >= self.counters.next_eval:
-                            self._evaluate(c.curve_eval_episodes)
-                            self.counters.next_eval += c.eval_every
-                        result = self.run_episode(use_actor=True)
-                        self.counters.online_env_steps += result["chunks"]
-                        metrics: dict[str, float] = {}
-                        # N x k updates after the episode, interleaved per chunk as in Algorithm 1 (lines 15-22)
-                        actor_on = self.counters.online_env_steps >= plan.actor_start_env_steps
-                        for _ in range(result["chunks"]):
-                            for _ in range(self._owed("critic_updates_owed", plan.critic_updates_per_step)):
-                                metrics.update(self.agent.critic_update(self._batch()))
-                            for _ in range(self._owed("actor_updates_owed", plan.actor_updates_per_step * actor_on)):
-                                metrics.update(self.agent.actor_update(self._batch()))
-                        self._log({"phase": "online", **result, **metrics})
-                        bar.update(result["chunks"])
-                        bar.set_postfix(success=result["success"])
-                        if self.counters.online_env_steps >= self.counters.next_checkpoint:
-                            self.counters.next_checkpoint += c.checkpoint_every
-                            self._save()
-                self._evaluate(c.curve_eval_episodes)
-                self.counters.phase = "done"
-                self._save()
+        if self.counters.phase == "collect":
+            self.collect()
+        if self.counters.phase == "warmup":
+            self.warmup()
+        if self.counters.phase == "online":
+            self.online()
         self.save_policy()
         self.plot()
         return self.final_evaluation()
 
-    def _demo_warmup(self, plan) -> None:
-        """The release's demo BC warmup: before any rollout, ``demo_warmup_passes`` x (demo transitions) steps of
-        ``warmup_updates`` critic and actor warmup updates on B_succ, which holds the demonstrations alone then."""
-        total = plan.demo_warmup_passes * len(self.replay.success)
-        self._warmup("demo-warmup", total, plan.warmup_updates, "success", "success", "demo warmup")
+    def collect(self) -> None:
+        """The demo warmup (first, if the schedule has one), then pi_base^K episodes until B_warm holds the
+        schedule's collect chunks (Algorithm 1, lines 3-4)."""
+        plan = self.agent.schedule
+        if self.counters.env_steps == 0:
+            self._warmup("demo-warmup", plan.demo_warmup_passes * len(self.replay.success), plan.warmup_updates,
+                         "success", "success", "demo warmup")
+        with tqdm(total=plan.collect_env_steps, initial=min(self.counters.env_steps, plan.collect_env_steps),
+                  desc="collect B_warm", unit="chunk", disable=self.quiet) as bar:
+            while self.counters.env_steps < plan.collect_env_steps:
+                before = self.counters.env_steps
+                result = self.run_episode(use_actor=False)
+                self.log.log({"phase": "collect", **result})
+                bar.update(self.counters.env_steps - before)
+        self._next_phase("warmup")
+
+    def warmup(self) -> None:
+        """W offline steps of critic TD and actor warmup updates on B_warm (Algorithm 1, lines 5-10)."""
+        plan = self.agent.schedule
+        self._warmup("warmup", plan.warmup_steps, plan.warmup_updates, "mixed", self.agent.warmup_actor_source,
+                     "offline warmup")
+        self._next_phase("online")
+
+    def online(self) -> None:
+        """Episodes of the agent on pi_base^K, each followed by its updates, with curve evaluations every
+        ``eval_every`` chunks and at the end (Algorithm 1, lines 11-24)."""
+        c = self.config.stage2
+        with tqdm(total=c.online_env_steps, initial=self.counters.online_env_steps, desc="online RL", unit="chunk",
+                  disable=self.quiet) as bar:
+            while self.counters.online_env_steps < c.online_env_steps:
+                if self.counters.online_env_steps >= self.counters.next_eval:
+                    self._evaluate(c.curve_eval_episodes)
+                    self.counters.next_eval += c.eval_every
+                result = self.run_episode(use_actor=True)
+                self.counters.online_env_steps += result["chunks"]
+                metrics = self.updates(result["chunks"])
+                self.log.log({"phase": "online", **result, **metrics})
+                bar.update(result["chunks"])
+                bar.set_postfix(success=result["success"])
+                if self.counters.online_env_steps >= self.counters.next_checkpoint:
+                    self.counters.next_checkpoint += c.checkpoint_every
+                    self._save()
+        self._evaluate(c.curve_eval_episodes)
+        self._next_phase("done")
+
+    def updates(self, chunks: int) -> dict[str, float]:
+        """The N x k updates after an episode of N chunks, interleaved per chunk (Algorithm 1, lines 15-22); the
+        actor's wait for ``actor_start_env_steps`` online chunks. Returns the last update's metrics."""
+        plan, metrics = self.agent.schedule, {}
+        actor_on = self.counters.online_env_steps >= plan.actor_start_env_steps
+        for _ in range(chunks):
+            for _ in range(self._owed("critic_updates_owed", plan.critic_updates_per_step)):
+                metrics.update(self.agent.critic_update(self._batch()))
+            for _ in range(self._owed("actor_updates_owed", plan.actor_updates_per_step * actor_on)):
+                metrics.update(self.agent.actor_update(self._batch()))
+        return metrics
+
+    def _next_phase(self, phase: str) -> None:
+        self.counters.phase = phase
+        self._save()
 
     def _warmup(self, phase: str, total: int, updates: int, critic_source: str, actor_source: str,
                 desc: str) -> None:
         """``total`` steps of ``updates`` critic TD and actor warmup updates, counted in ``Counters.<phase>_step``
-        (resumable: logged and checkpointed every 500 steps and at the end)."""
+        (resumable: logged and checkpointed every 500 steps and at the end). The demo warmup (the release's, before
+        any rollout) runs ``demo_warmup_passes`` x (demo transitions) steps of it on B_succ, which holds the
+        demonstrations alone then."""
         counter = f"{phase.replace('-', '_')}_step"
         critic, actor = {}, {}
         with tqdm(total=total, initial=getattr(self.counters, counter), desc=desc, unit="step",
@@ -272,7 +301,7 @@ class Stage2Run:
                 setattr(self.counters, counter, step + 1)
                 bar.update(1)
                 if (step + 1) % 500 == 0 or step + 1 == total:
-                    self._log({"phase": phase, counter: step + 1, **critic, **actor})
+                    self.log.log({"phase": phase, counter: step + 1, **critic, **actor})
                     self._save()
 
     def _owed(self, name: str, per_step: float) -> int:
@@ -282,17 +311,9 @@ class Stage2Run:
         setattr(self.counters, name, owed - due)
         return due
 
-    def _log(self, row: dict[str, Any]) -> None:
-        row = {"env_steps": self.counters.env_steps, "online_env_steps": self.counters.online_env_steps,
-               "primitive_steps": self.counters.primitive_steps, "episode": self.counters.episodes,
-               "wall_s": round(self.wall_seconds(), 1), **row}
-        self.log.write(json.dumps(row) + "\n")
-        self.log.flush()
-
     def wall_seconds(self) -> float:
-        """Seconds of collection, warmup, online RL and curve evaluations so far (time lost after a checkpoint to an
-        interruption is not counted; the work redone after resuming is)."""
-        return self.counters.wall_seconds + time.monotonic() - self._clock
+        """Seconds of collection, warmup, online RL and curve evaluations so far (``runs.RunLog``)."""
+        return self.log.seconds()
 
     def policy(self, deterministic: bool = True) -> AdaptedPolicy:
         return AdaptedPolicy(self.base, self.agent, deterministic)
@@ -306,8 +327,8 @@ class Stage2Run:
     def _evaluate(self, episodes: int) -> dict[str, Any]:
         result = evaluate(self.policy(), self.task, episodes, self.reset, seed=EVAL_SEED_OFFSET + self.seed,
                           env_config=self.config.env, quiet=True)
-        self._log({"phase": "eval", "success_rate": result.success_rate, "ci95": result.ci95,
-                   "mean_length": result.mean_length})
+        self.log.log({"phase": "eval", "success_rate": result.success_rate, "ci95": result.ci95,
+                      "mean_length": result.mean_length})
         return result.to_dict()
 
     def final_evaluation(self) -> dict[str, Any]:
@@ -320,12 +341,11 @@ class Stage2Run:
 
     # -- persistence ---------------------------------------------------------------------------------------------------
     def _save(self) -> None:
-        self.counters.wall_seconds, self._clock = self.wall_seconds(), time.monotonic()
+        committed = self.log.commit()
+        self.counters.wall_seconds = committed["wall_seconds"]
         tensors = self.agent.tensors()
-        metrics = self.run_dir / "metrics.jsonl"
-        logged = len(metrics.read_text().splitlines()) if metrics.exists() else 0
         meta: dict[str, Any] = {"counters": self.counters.__dict__, "numpy_rng": self.rng.bit_generator.state,
-                                "optimizers": {}, "metrics_lines": logged}
+                                "optimizers": {}, "metrics_lines": committed["metrics_lines"]}
         for name, optimizer in self.agent.optimizers().items():
             opt_tensors, meta["optimizers"][name] = optimizer_state(optimizer, name)
             tensors.update(opt_tensors)
@@ -350,7 +370,7 @@ class Stage2Run:
         self.rng.bit_generator.state = meta["numpy_rng"]
         self.replay.load(folder / "replay")
         self.counters = Counters(**meta["counters"])
-        keep_lines(self.run_dir / "metrics.jsonl", meta["metrics_lines"])  # drop what was logged after the checkpoint
+        self.log.cut(meta["metrics_lines"])  # drop what was logged after the checkpoint
 
     def _reopen(self) -> None:
         """Continue a finished run to a larger ``stage2.online_env_steps``, as if it had been started with it.
@@ -372,28 +392,3 @@ class Stage2Run:
         name = {"midas": "MiDAS Stage II", "dice-rl": "DICE-RL", "dsrl": "DSRL"}.get(self.config.stage2.algorithm)
         plot_learning_curve(self.run_dir, f"{name} on {self.task}")
 
-
-def plot_learning_curve(run_dir: Path, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines() if line]
-    evals = [r for r in rows if r.get("phase") == "eval"]
-    if not evals:
-        return
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    x = [r["primitive_steps"] for r in evals]
-    ax.plot(x, [100 * r["success_rate"] for r in evals], marker="o")
-    ax.fill_between(x, [100 * r["ci95"][0] for r in evals], [100 * r["ci95"][1] for r in evals], alpha=0.2)
-    ax.set_xlabel("environment steps (primitive, all phases)")
-    ax.set_ylabel("success %")
-    ax.set_ylim(-2, 102)
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    tmp = run_dir / ".learning_curve.tmp.png"
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    tmp.replace(run_dir / "learning_curve.png")
