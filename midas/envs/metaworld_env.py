@@ -24,7 +24,6 @@ STATE_DIM = 39
 ACTION_DIM = 4
 # The robot's proprioceptive part of the 39-d observation: hand position (x, y, z) and gripper opening.
 PROPRIO_STATE = slice(0, 4)
-PROPRIO_DIM = PROPRIO_STATE.stop - PROPRIO_STATE.start
 MAX_RESET_DRAWS = 200
 # Settling check after a reset: simulate this many physics steps and require the objects to move as in the task's
 # canonical scene, within the tolerance. Measured over 20 full resets of each of the 50 tasks: valid scenes drift
