@@ -213,7 +213,7 @@ def test_parl_candidate_noise_spreads_the_candidates_of_a_collapsed_actor(noise,
 def test_proprio_state_joins_the_learners_state_after_the_bottleneck():
     """With proprio_state the embedding carries the hand position and gripper opening at its end; the actor's and the
     critics' bottlenecks leave those values as they are, so the Q values depend on them directly."""
-    from midas.algos.agent import make_agent, proprio_dim
+    from midas.algos.algorithms import make_agent, proprio_dim
     from midas.config import apply_overrides
     from midas.rl.networks import Bottleneck
 
@@ -250,8 +250,7 @@ def test_warmup_actor_source_decides_which_batches_the_offline_warmup_actor_sees
     actor_update = run.agent.warmup_actor_update
     rows_from_success = []
     run.agent.warmup_actor_update = lambda b: rows_from_success.append(b["from_success"].mean().item()) or actor_update(b)
-    with (tmp_path / "log.jsonl").open("w") as run.log:
-        run._warmup("warmup", 2, 1, "mixed", run.agent.warmup_actor_source, "warmup")
+    run._warmup("warmup", 2, 1, "mixed", run.agent.warmup_actor_source, "warmup")
     assert drawn == ["mixed", source] * 2
     assert (min(rows_from_success) == 1.0) == (source == "success")
     with pytest.raises(MidasError, match="stage2.warmup_actor_source"):

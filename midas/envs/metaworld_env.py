@@ -15,6 +15,7 @@ import mujoco
 import numpy as np
 
 from midas.config import EnvConfig
+from midas.envs.base import EnvFamily, EnvSpec
 from midas.envs.resets import ResetDistribution, parse_reset, task_variation
 from midas.envs.tasks import TaskSpec, get_task
 from midas.errors import MidasError
@@ -23,7 +24,6 @@ STATE_DIM = 39
 ACTION_DIM = 4
 # The robot's proprioceptive part of the 39-d observation: hand position (x, y, z) and gripper opening.
 PROPRIO_STATE = slice(0, 4)
-PROPRIO_DIM = PROPRIO_STATE.stop - PROPRIO_STATE.start
 MAX_RESET_DRAWS = 200
 # Settling check after a reset: simulate this many physics steps and require the objects to move as in the task's
 # canonical scene, within the tolerance. Measured over 20 full resets of each of the 50 tasks: valid scenes drift
@@ -79,6 +79,14 @@ class ChunkedMetaWorldEnv:
         self._reference_drift: np.ndarray | None = None
 
     # -- properties -------------------------------------------------------------------------------------------------
+    @property
+    def spec(self) -> EnvSpec:
+        return metaworld_spec(self.config)
+
+    @property
+    def task_name(self) -> str:
+        return self.task.name
+
     @property
     def chunk_shape(self) -> tuple[int, int]:
         """Shape of one MDP action: ``(C, A)``."""
@@ -247,3 +255,13 @@ class ChunkedMetaWorldEnv:
 
     def close(self) -> None:
         self.raw.close()
+
+
+def metaworld_spec(config: EnvConfig) -> EnvSpec:
+    """Meta-World's shapes: the 39-d goal-observable state, 4-d actions (hand xyz, gripper), chunks of C."""
+    return EnvSpec("metaworld", STATE_DIM, ACTION_DIM, config.chunk_size, (PROPRIO_STATE.start, PROPRIO_STATE.stop))
+
+
+METAWORLD = EnvFamily("metaworld", make=ChunkedMetaWorldEnv, spec=metaworld_spec, get_task=get_task,
+                      parse_reset=parse_reset)
+"""Meta-World v3 as the first environment family (``midas.envs.registry``)."""
