@@ -11,7 +11,7 @@ venv=${LEROBOT_VENV:-.venv-lerobot}
 lerobot_version=0.4.4
 skip() { echo "lerobot parity: skipped: $*" >&2; exit 0; }
 
-ready() { [ -x "$venv/bin/python" ] && "$venv/bin/python" -c "import lerobot, mujoco, pytest, sys
+ready() { [ -x "$venv/bin/python" ] && "$venv/bin/python" -c "import lerobot, mujoco, gymnasium, pytest, sys
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 sys.exit(lerobot.__version__ != '$lerobot_version')" >/dev/null 2>&1; }
 
@@ -32,10 +32,10 @@ if ! ready; then
   # float feature of shape [1] (next.reward) into a scalar with float(array), an error from numpy 2.4 on.
   printf 'torch==2.13.0\nnumpy<2.4\n' >"$pins"
   # LeRobot pins torch < 2.11 and a dozen robot, video and logging packages its dataset code does not import:
-  # install it without dependencies, and what lerobot.datasets imports beside it (mujoco: midas's task names).
+  # install it without dependencies, and what lerobot.datasets imports beside it (mujoco, gymnasium: midas.envs).
   "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -c "$pins" torch "numpy<2.4" \
       "datasets>=4,<5" pandas "pyarrow>=15" "huggingface-hub>=0.34.2,<0.36" "accelerate>=1.10,<2" "draccus==0.10.0" \
-      "av>=15,<16" packaging pillow "mujoco==3.3.0" safetensors "pytest>=8" \
+      "av>=15,<16" packaging pillow "mujoco==3.3.0" "gymnasium==1.4.0" safetensors "pytest>=8" \
     || skip "cannot install LeRobot's dataset dependencies into $venv (no package registry?)"
   "$venv/bin/python" -m pip install --quiet --disable-pip-version-check --no-deps "lerobot==$lerobot_version" \
     || skip "cannot install lerobot==$lerobot_version into $venv"

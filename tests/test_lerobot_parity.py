@@ -17,7 +17,7 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
 
 from midas.cli import main  # noqa: E402
 from midas.data.episodes import EPISODES_FILE, UNKNOWN_SEED, Episode, read_episodes, write_episodes  # noqa: E402
-from tests.test_storage import make_episode  # noqa: E402
+from tests.test_storage import assert_same_episode, make_episode  # noqa: E402
 
 APPENDED = [("lock the door", 6, True), ("open the drawer", 4, False)]  # a known task, then a new one
 
@@ -112,11 +112,7 @@ def test_lerobot_reads_and_appends_to_a_midas_dataset(tmp_path, capsys):
     back = read_episodes(root)
     assert len(back) == 5
     for a, b in zip(episodes, back):
-        np.testing.assert_array_equal(a.states, b.states)
-        np.testing.assert_array_equal(a.actions, b.actions)
-        np.testing.assert_array_equal(a.successes, b.successes)
-        np.testing.assert_array_equal(a.config, b.config)
-        assert (a.task, a.instruction, a.reset, a.seed, a.source) == (b.task, b.instruction, b.reset, b.seed, b.source)
+        assert_same_episode(a, b)
     for (task, length, success), (states, actions), b in zip(APPENDED, recorded, back[3:]):
         np.testing.assert_array_equal(b.states, np.concatenate([states, states[-1:]]))
         np.testing.assert_array_equal(b.actions, actions)

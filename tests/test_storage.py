@@ -19,17 +19,22 @@ def make_episode(length=23, seed=0, success=True):
                    config=rng.normal(size=3), seed=seed, source="scripted_expert")
 
 
+def assert_same_episode(a, b):
+    """Every field of two episodes is equal."""
+    np.testing.assert_array_equal(a.states, b.states)
+    np.testing.assert_array_equal(a.actions, b.actions)
+    np.testing.assert_array_equal(a.successes, b.successes)
+    np.testing.assert_array_equal(a.config, b.config)
+    assert (a.task, a.instruction, a.reset, a.seed, a.source) == (b.task, b.instruction, b.reset, b.seed, b.source)
+
+
 def test_round_trip_keeps_every_field(tmp_path):
     episodes = [make_episode(23, 0), make_episode(7, 1, success=False)]
     write_episodes(tmp_path / "ds", episodes)
     loaded = read_episodes(tmp_path / "ds")
     assert len(loaded) == 2
     for a, b in zip(episodes, loaded):
-        np.testing.assert_array_equal(a.states, b.states)
-        np.testing.assert_array_equal(a.actions, b.actions)
-        np.testing.assert_array_equal(a.successes, b.successes)
-        np.testing.assert_array_equal(a.config, b.config)
-        assert (a.task, a.instruction, a.reset, a.seed, a.source) == (b.task, b.instruction, b.reset, b.seed, b.source)
+        assert_same_episode(a, b)
     info = json.loads((tmp_path / "ds/meta/info.json").read_text())
     assert info["codebase_version"] == "v3.0" and info["total_frames"] == 30 and info["total_episodes"] == 2
     rewards = pq.read_table(tmp_path / "ds" / DATA_FILE).column("next.reward").to_pylist()
