@@ -111,7 +111,7 @@ def refine_elites(critics: CriticEnsemble, embedding: torch.Tensor, candidates: 
             if ascent == "normalized":
                 grad = grad / grad.norm(dim=-1, keepdim=True).clamp(min=1e-12)
             actions = (actions.detach() + step_size * grad).clamp(-1.0 if low is None else low,
-                                                                          1.0 if high is None else high)
+                                                                  1.0 if high is None else high)
         with torch.no_grad():
             q_after = mean_q(actions)
     finally:
