@@ -7,6 +7,7 @@ without a traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -320,8 +321,9 @@ def _start_run(args: argparse.Namespace, command: str, inputs: dict) -> None:
 
 def _extend_run(args: argparse.Namespace) -> None:
     """Record a new online budget for a resumed run in its run.json, so that later resumes keep it."""
-    from midas.io import atomic_write_json
+    from midas.io import atomic_write_json, recover_directory
 
+    recover_directory(Path(args.resume) / "state")  # a kill between the two renames of a checkpoint: put it back
     state = Path(args.resume) / "state" / "state.json"
     try:
         done = json.loads(state.read_text())["counters"]["online_env_steps"] if state.exists() else 0
@@ -684,14 +686,36 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = build_parser().parse_args(argv)
     args.provenance = capture(argv) if args.command in RECORDS_PROVENANCE else None  # at the start: its load is true
+    from midas import stop
+
     try:
-        return args.func(args)
+        with stop.on_signals() if args.command in STOPS_ON_SIGNALS else contextlib.nullcontext():
+            return args.func(args)
+    except stop.Interrupted as error:  # a checkpoint was written at a safe point (midas.stop)
+        print(f"midas {args.command}: {error.describe(_resume_hint(args))}", file=sys.stderr)
+        return error.exit_status
     except MidasError as error:
         print(f"midas {args.command}: error: {error}", file=sys.stderr)
         return 2
+    except stop.Aborted as error:
+        print(f"midas {args.command}: stopped at once ({error.why}); the last checkpoint and every file already"
+              f" written are intact; resume with {_resume_hint(args)}.", file=sys.stderr)
+        return 130
     except KeyboardInterrupt:
         print(f"midas {args.command}: interrupted; files already written are intact.", file=sys.stderr)
         return 130
+
+
+# the long commands: SIGINT and SIGTERM make them checkpoint at their next safe point and exit (midas.stop)
+STOPS_ON_SIGNALS = ("pretrain", "bc", "rl", "adapt", "filtered-bc")
+
+
+def _resume_hint(args: argparse.Namespace) -> str:
+    """How to continue an interrupted command: --resume for the Stage II commands, the same command for the others."""
+    out = getattr(args, "out", None)
+    if args.command in ("rl", "adapt", "filtered-bc") and out is not None:
+        return f"'midas {args.command} --resume {out}'"
+    return f"the same midas {args.command} command (same --out)"
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from midas import stop
 from midas.config import EnvConfig
 from midas.data.episodes import Episode
 from midas.envs.experts import episode_seed
@@ -98,6 +99,7 @@ def evaluate(policy, task: str, episodes: int = 50, reset: ResetDistribution | s
         start(slot)
     with tqdm(total=episodes, desc=f"eval {spec.name}", unit="ep", disable=quiet) as bar:
         while any(s is not None for s in slots):
+            stop.check()  # a safe point (midas.stop): an evaluation cut short writes nothing
             active = [k for k, s in enumerate(slots) if s is not None]
             obs = {"state": torch.from_numpy(np.stack([slots[k]["obs"]["state"] for k in active])),
                    "instruction": [slots[k]["obs"]["instruction"] for k in active]}

@@ -19,12 +19,13 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from midas import stop
 from midas.checkpoint import (load_optimizer_state, load_state, numpy_rng_state, optimizer_state, restore_numpy_rng,
                               save_state)
 from midas.config import FlowTrainConfig
 from midas.data.episodes import Episode
-from midas.errors import MidasError
-from midas.io import atomic_write_text
+from midas.errors import MidasError, reason
+from midas.io import atomic_write_text, recover_directory
 
 
 @dataclass
@@ -119,6 +120,8 @@ class FlowTrainer:
         torch.manual_seed(seed)
         self.step = 0
         self.seconds = 0.0
+        self.window: list[float] = []  # the losses of the steps since the last logged line
+        recover_directory(self.run_dir / "state")
         if (self.run_dir / "state").exists():
             self._resume()
 
@@ -131,29 +134,35 @@ class FlowTrainer:
         tensors.update(opt_tensors)
         tensors["rng.torch"] = torch.get_rng_state()
         save_state(self.run_dir / "state", tensors, {
-            "step": self.step, "seconds": self.seconds, "optimizer": opt_meta,
+            "step": self.step, "seconds": self.seconds, "optimizer": opt_meta, "window": self.window,
             "numpy_rng": numpy_rng_state(self.rng), "config": self.config.__dict__ | {"betas": list(self.config.betas)}})
 
     def _resume(self) -> None:
-        tensors, state = load_state(self.run_dir / "state")
+        folder = self.run_dir / "state"
+        tensors, state = load_state(folder, "midas's flow-matching trainer")
         missing = [n for n in self.params if f"param.{n}" not in tensors]
         if missing:
             raise MidasError(f"The training state in {str(self.run_dir)!r} lacks {missing[:3]}: expected a state of"
                              " this model (same architecture and trainable parameters).")
-        with torch.no_grad():
-            for n, p in self.params.items():
-                p.copy_(tensors[f"param.{n}"])
-            if self.ema is not None:
-                for n in self.ema:
-                    self.ema[n].copy_(tensors[f"ema.{n}"])
-        load_optimizer_state(self.optimizer, "optim", tensors, state["optimizer"])
-        torch.set_rng_state(tensors["rng.torch"])
-        restore_numpy_rng(self.rng, state["numpy_rng"])
-        self.step, self.seconds = int(state["step"]), float(state["seconds"])
+        try:
+            with torch.no_grad():
+                for n, p in self.params.items():
+                    p.copy_(tensors[f"param.{n}"])
+                if self.ema is not None:
+                    for n in self.ema:
+                        self.ema[n].copy_(tensors[f"ema.{n}"])
+            load_optimizer_state(self.optimizer, "optim", tensors, state["optimizer"])
+            torch.set_rng_state(tensors["rng.torch"])
+            restore_numpy_rng(self.rng, state["numpy_rng"])
+            self.step, self.seconds = int(state["step"]), float(state["seconds"])
+            self.window = [float(x) for x in state.get("window", [])]  # absent in states from before it was kept
+        except (KeyError, TypeError, ValueError, RuntimeError, IndexError, AttributeError) as error:
+            why = reason(error)
+            raise MidasError(f"The training state in {str(folder)!r} does not fit this trainer ({why}): expected a"
+                             " state of this model, written by midas.") from None
         metrics = self.run_dir / "metrics.jsonl"
-        if metrics.exists():  # drop lines logged after the saved state
-            lines = [line for line in metrics.read_text().splitlines() if line and json.loads(line)["step"] <= self.step]
-            atomic_write_text(metrics, "".join(line + "\n" for line in lines))
+        if metrics.exists():  # drop lines logged after the saved state (and a line a kill cut short)
+            atomic_write_text(metrics, "".join(line + "\n" for line in logged_until(metrics, self.step)))
 
     # -- loop ----------------------------------------------------------------------------------------------------------
     def train(self, desc: str = "train", quiet: bool = False) -> None:
@@ -161,7 +170,6 @@ class FlowTrainer:
         config = self.config
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.model.train()
-        window: list[float] = []
         with tqdm(total=config.steps, initial=self.step, desc=desc, unit="step", disable=quiet) as bar, \
                 (self.run_dir / "metrics.jsonl").open("a") as log:
             while self.step < config.steps:
@@ -182,16 +190,20 @@ class FlowTrainer:
                         torch._foreach_lerp_(list(self.ema.values()), list(self.params.values()), 1 - config.ema_decay)
                 self.step += 1
                 self.seconds += time.perf_counter() - started
-                window.append(loss.item())
+                self.window.append(loss.item())
                 bar.update(1)
                 if self.step % config.log_every == 0 or self.step == config.steps:
-                    mean = float(np.mean(window))
+                    mean = float(np.mean(self.window))
                     log.write(json.dumps({"step": self.step, "loss": mean, "lr": lr, "seconds": round(self.seconds, 2)}) + "\n")
                     log.flush()
                     bar.set_postfix(loss=f"{mean:.4f}")
-                    window = []
+                    self.window = []
                 if self.step % config.checkpoint_every == 0 or self.step == config.steps:
                     self._save()
+                elif stop.requested():  # a safe point: SIGINT or SIGTERM under midas.stop.on_signals
+                    self._save()
+                if stop.requested():
+                    raise stop.Interrupted(stop.requested(), self.run_dir / "state")
         self.model.eval()
 
     def final_weights(self) -> dict[str, torch.Tensor]:
@@ -202,6 +214,20 @@ class FlowTrainer:
         with torch.no_grad():
             for n, value in self.final_weights().items():
                 self.params[n].copy_(value)
+
+
+def logged_until(metrics: Path, step: int) -> list[str]:
+    """The lines of a trainer's metrics.jsonl up to ``step``; a line cut short by a kill ends the log there."""
+    lines = []
+    for line in Path(metrics).read_text(errors="replace").splitlines():
+        try:
+            row = json.loads(line)
+            if row["step"] > step:
+                break
+        except (ValueError, KeyError, TypeError):
+            break
+        lines.append(line)
+    return lines
 
 
 def read_metrics(run_dir: str | Path) -> list[dict[str, Any]]:

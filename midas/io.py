@@ -72,6 +72,23 @@ def keep_lines(path: Path, count: int) -> None:
         atomic_write_text(path, "".join(line + "\n" for line in lines))
 
 
+def recover_directory(path: Path) -> None:
+    """Undo what a kill (SIGKILL, power loss) left of an :func:`atomic_directory` of ``path``: if it struck between
+    moving the previous folder aside and moving the new one in, ``path`` is missing and the previous folder waits in
+    ``.NAME.old-*/NAME``: it is put back. Leftover temporary and old folders are removed. Call it only while holding
+    the run folder's lock (no other writer)."""
+    path = Path(path)
+    if not path.parent.is_dir():
+        return
+    olds = sorted(path.parent.glob(f".{path.name}.old-*"), key=lambda p: p.stat().st_mtime)
+    if not path.exists():
+        kept = [old / path.name for old in olds if (old / path.name).is_dir()]
+        if kept:
+            os.replace(kept[-1], path)
+    for leftover in [*olds, *path.parent.glob(f".{path.name}.tmp-*")]:
+        shutil.rmtree(leftover, ignore_errors=True) if leftover.is_dir() else leftover.unlink(missing_ok=True)
+
+
 @contextlib.contextmanager
 def atomic_directory(path: Path, overwrite: bool = False) -> Iterator[Path]:
     """Yield a temporary folder that replaces ``path`` only when the block finishes without an exception.

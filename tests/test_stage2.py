@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from midas.algos.online import Stage2Run, check_stage2
+from midas.checkpoint import seal
 from midas.config import EnvConfig, ReplayConfig, StageIIConfig, get_preset
 from midas.data.replay import episode_to_chunks
 from midas.envs.resets import FixedReset
@@ -56,8 +57,9 @@ def test_resume_reaches_the_same_state(tiny_base, door_unlock_demo, tmp_path):
     short = tiny_config(online_env_steps=5)  # stops after the first online episode: "interrupted"
     make_run(tiny_base, door_unlock_demo, tmp_path / "split", short, seed=1).train()
     state = json.loads((tmp_path / "split/state/state.json").read_text())
-    state["counters"]["phase"] = "online"  # as if killed right after that checkpoint
-    (tmp_path / "split/state/state.json").write_text(json.dumps(state))
+    state["counters"]["phase"] = "online"  # as if killed right after that checkpoint (sealed again: an edit is refused)
+    unsealed = {k: v for k, v in state.items() if k not in ("files", "checksum")}
+    (tmp_path / "split/state/state.json").write_text(json.dumps(seal(tmp_path / "split/state", unsealed)))
     resumed = make_run(tiny_base, door_unlock_demo, tmp_path / "split", seed=1)
     assert resumed.counters.wall_seconds == state["counters"]["wall_seconds"] > 0
     resumed.train()

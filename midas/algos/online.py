@@ -14,6 +14,12 @@ ends and every so many warmup steps)::
 Everything random comes from the run seed: episode ``i`` resets with ``episode_seed(seed, i)``; torch's and numpy's
 generators are saved with each checkpoint, so a resumed run reaches the state of an uninterrupted one.
 
+On SIGINT or SIGTERM (under ``midas.stop.on_signals``) the loop checkpoints at its next safe point and raises
+``midas.stop.Interrupted``: after a collected episode, a warmup step, one chunk's share of an online episode's updates
+(the updates still owed are kept in the state as ``pending``) or a step of a curve evaluation (taken back: the state is
+saved as it was before the evaluation, which is made again on resume). The state folder is sealed
+(``midas.checkpoint.seal``): a weights, replay or state file damaged, cut short or swapped is refused on resume.
+
 Run folder: ``config.json`` (with the ``provenance`` of the invocation that made it, and of each resume under
 ``resumed``), ``metrics.jsonl`` (one line per episode and per evaluation), ``learning_curve.png``, ``state/`` (networks,
 optimisers, replay, RNG, counters), ``final_eval.json`` (with the ``provenance`` of the invocation that wrote it) and,
@@ -30,22 +36,26 @@ from typing import Any
 
 import numpy as np
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 from tqdm import tqdm
 
+from midas import stop
 from midas.algos.agent import make_agent, proprio_dim
 from midas.algos.stage2_policy import AdaptedPolicy, FrozenBase, base_fingerprint, save_stage2_policy
-from midas.checkpoint import load_optimizer_state, optimizer_state
+from midas.checkpoint import load_optimizer_state, optimizer_state, read_state_json, read_tensors, seal
 from midas.config import Config
 from midas.data.episodes import Episode
 from midas.data.replay import SuccessBalancedReplay, chunk_transition_spec, episode_to_chunks, returns_to_go
 from midas.envs.experts import episode_seed
 from midas.envs.metaworld_env import ChunkedMetaWorldEnv
 from midas.envs.resets import ResetDistribution
-from midas.errors import MidasError
+from midas.errors import MidasError, reason
 from midas.evaluation import EVAL_SEED_OFFSET, evaluate
-from midas.io import atomic_directory, atomic_write_json, keep_lines
+from midas.io import atomic_directory, atomic_write_json, keep_lines, recover_directory
 from midas.provenance import capture, finish, record_resume
+
+
+AGENT_FILE = "agent.safetensors"  # in state/: the agent's weights, optimiser tensors and torch's generator
 
 
 def stage2_spec(state_dim: int, embed_dim: int, chunk_shape: tuple[int, int]):
@@ -117,6 +127,8 @@ class Stage2Run:
         self.replay = SuccessBalancedReplay(stage2_spec(39, base_policy.embed_dim + proprio_dim(config),
                                                               self.chunk_shape), config.replay)
         self.counters = Counters(next_eval=0, next_checkpoint=config.stage2.checkpoint_every)
+        self.pending: dict[str, Any] | None = None  # the online episode whose updates are under way
+        recover_directory(self.run_dir / "state")  # what a kill between two renames of a checkpoint left
         if (self.run_dir / "state" / "state.json").exists():
             self._load()
             if self.counters.phase == "done" and self.counters.online_env_steps < config.stage2.online_env_steps:
@@ -216,6 +228,7 @@ class Stage2Run:
                         result = self.run_episode(use_actor=False)
                         self._log({"phase": "collect", **result})
                         bar.update(self.counters.env_steps - before)
+                        self._stop_point()
                 self.counters.phase = "warmup"
                 self._save()
             if self.counters.phase == "warmup":
@@ -226,32 +239,63 @@ class Stage2Run:
             if self.counters.phase == "online":
                 with tqdm(total=c.online_env_steps, initial=self.counters.online_env_steps, desc="online RL",
                           unit="chunk", disable=self.quiet) as bar:
-                    while self.counters.online_env_steps < c.online_env_steps:
-                        if self.counters.online_env_steps >= self.counters.next_eval:
-                            self._evaluate(c.curve_eval_episodes)
-                            self.counters.next_eval += c.eval_every
-                        result = self.run_episode(use_actor=True)
-                        self.counters.online_env_steps += result["chunks"]
-                        metrics: dict[str, float] = {}
-                        # N x k updates after the episode, interleaved per chunk as in Algorithm 1 (lines 15-22)
-                        actor_on = self.counters.online_env_steps >= plan.actor_start_env_steps
-                        for _ in range(result["chunks"]):
-                            for _ in range(self._owed("critic_updates_owed", plan.critic_updates_per_step)):
-                                metrics.update(self.agent.critic_update(self._batch()))
-                            for _ in range(self._owed("actor_updates_owed", plan.actor_updates_per_step * actor_on)):
-                                metrics.update(self.agent.actor_update(self._batch()))
+                    while self.pending is not None or self.counters.online_env_steps < c.online_env_steps:
+                        if self.pending is None:
+                            if self.counters.online_env_steps >= self.counters.next_eval:
+                                self._curve_evaluation()
+                                self.counters.next_eval += c.eval_every
+                            result = self.run_episode(use_actor=True)
+                            self.counters.online_env_steps += result["chunks"]
+                            self.pending = {"result": result, "metrics": {}, "chunks_done": 0}
+                            bar.update(result["chunks"])
+                        self._online_updates(plan)
+                        result, metrics, self.pending = self.pending["result"], self.pending["metrics"], None
                         self._log({"phase": "online", **result, **metrics})
-                        bar.update(result["chunks"])
                         bar.set_postfix(success=result["success"])
                         if self.counters.online_env_steps >= self.counters.next_checkpoint:
                             self.counters.next_checkpoint += c.checkpoint_every
                             self._save()
-                self._evaluate(c.curve_eval_episodes)
+                        self._stop_point()
+                self._curve_evaluation()
                 self.counters.phase = "done"
                 self._save()
-        self.save_policy()
-        self.plot()
-        return self.final_evaluation()
+        try:
+            self.save_policy()
+            self.plot()
+            return self.final_evaluation()
+        except stop.Interrupted as error:  # during the final evaluation: the run resumes at "done" and makes it again
+            raise error.at(self.run_dir / "state") from None
+
+    def _online_updates(self, plan) -> None:
+        """The N x k updates after an online episode (``pending``), interleaved per chunk as in Algorithm 1 (lines
+        15-22); a safe point after each chunk's share."""
+        pending = self.pending
+        actor_on = self.counters.online_env_steps >= plan.actor_start_env_steps
+        while pending["chunks_done"] < pending["result"]["chunks"]:
+            for _ in range(self._owed("critic_updates_owed", plan.critic_updates_per_step)):
+                pending["metrics"].update(self.agent.critic_update(self._batch()))
+            for _ in range(self._owed("actor_updates_owed", plan.actor_updates_per_step * actor_on)):
+                pending["metrics"].update(self.agent.actor_update(self._batch()))
+            pending["chunks_done"] += 1
+            self._stop_point()
+
+    def _stop_point(self) -> None:
+        """A safe point: if SIGINT or SIGTERM asked for a stop (``midas.stop``), checkpoint here and stop."""
+        if stop.requested() is not None:
+            self._save()
+            raise stop.Interrupted(stop.requested(), self.run_dir / "state")
+
+    def _curve_evaluation(self) -> None:
+        """A point of the learning curve. A stop asked for during it is taken just before it: the generators are put
+        back, the state is saved as it was then, and the evaluation is made again on resume."""
+        generators = torch.get_rng_state(), self.rng.bit_generator.state
+        try:
+            self._evaluate(self.config.stage2.curve_eval_episodes)
+        except stop.Interrupted as error:
+            torch.set_rng_state(generators[0])
+            self.rng.bit_generator.state = generators[1]
+            self._save()
+            raise error.at(self.run_dir / "state") from None
 
     def _demo_warmup(self, plan) -> None:
         """The release's demo BC warmup: before any rollout, ``demo_warmup_passes`` x (demo transitions) steps of
@@ -276,6 +320,7 @@ class Stage2Run:
                 if (step + 1) % 500 == 0 or step + 1 == total:
                     self._log({"phase": phase, counter: step + 1, **critic, **actor})
                     self._save()
+                self._stop_point()
 
     def _owed(self, name: str, per_step: float) -> int:
         """Whole updates due for one chunk at ``per_step`` updates per chunk; the fraction carries over."""
@@ -328,31 +373,41 @@ class Stage2Run:
         logged = len(metrics.read_text().splitlines()) if metrics.exists() else 0
         meta: dict[str, Any] = {"counters": self.counters.__dict__, "numpy_rng": self.rng.bit_generator.state,
                                 "optimizers": {}, "metrics_lines": logged}
+        if self.pending is not None:  # as [key, value] pairs: the logged row keeps its keys' order
+            meta["pending"] = {"result": list(self.pending["result"].items()),
+                               "metrics": list(self.pending["metrics"].items()),
+                               "chunks_done": self.pending["chunks_done"]}
         for name, optimizer in self.agent.optimizers().items():
             opt_tensors, meta["optimizers"][name] = optimizer_state(optimizer, name)
             tensors.update(opt_tensors)
         tensors["rng.torch"] = torch.get_rng_state()
         with atomic_directory(self.run_dir / "state", overwrite=True) as tmp:
-            save_file({k: v.detach().contiguous() for k, v in tensors.items()}, str(tmp / "agent.safetensors"))
+            save_file({k: v.detach().contiguous() for k, v in tensors.items()}, str(tmp / AGENT_FILE))
             self.replay.save(tmp / "replay")
-            atomic_write_json(tmp / "state.json", meta)
+            atomic_write_json(tmp / "state.json", seal(tmp, meta))  # last: the SHA-256 of every file above
 
     def _load(self) -> None:
         folder = self.run_dir / "state"
+        meta = read_state_json(folder, "midas rl")  # checked against its seal, as are the files it records
+        tensors = read_tensors(folder / AGENT_FILE, "midas rl")
         try:
-            meta = json.loads((folder / "state.json").read_text())
-            tensors = load_file(str(folder / "agent.safetensors"))
-        except (OSError, json.JSONDecodeError) as error:
-            raise MidasError(f"The run state in {str(folder)!r} cannot be read ({error}): expected a folder written by"
-                             " midas rl.") from None
-        self.agent.load_tensors(tensors)
-        for name, optimizer in self.agent.optimizers().items():
-            load_optimizer_state(optimizer, name, tensors, meta["optimizers"][name])
-        torch.set_rng_state(tensors["rng.torch"])
-        self.rng.bit_generator.state = meta["numpy_rng"]
+            self.agent.load_tensors(tensors)
+            for name, optimizer in self.agent.optimizers().items():
+                load_optimizer_state(optimizer, name, tensors, meta["optimizers"][name])
+            torch.set_rng_state(tensors["rng.torch"])
+            self.rng.bit_generator.state = meta["numpy_rng"]
+            self.counters = Counters(**meta["counters"])
+            pending = meta.get("pending")
+            self.pending = None if pending is None else {
+                "result": dict(pending["result"]), "metrics": dict(pending["metrics"]),
+                "chunks_done": int(pending["chunks_done"])}
+            lines = int(meta["metrics_lines"])
+        except (KeyError, TypeError, ValueError, RuntimeError, IndexError, AttributeError, OverflowError) as error:
+            why = reason(error)
+            raise MidasError(f"The run state in {str(folder)!r} does not fit this run ({why}): expected a state"
+                             " written by midas rl with the run's config.") from None
         self.replay.load(folder / "replay")
-        self.counters = Counters(**meta["counters"])
-        keep_lines(self.run_dir / "metrics.jsonl", meta["metrics_lines"])  # drop what was logged after the checkpoint
+        keep_lines(self.run_dir / "metrics.jsonl", lines)  # drop what was logged after the checkpoint
 
     def _reopen(self) -> None:
         """Continue a finished run to a larger ``stage2.online_env_steps``, as if it had been started with it.

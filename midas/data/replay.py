@@ -16,7 +16,7 @@ from safetensors.numpy import load_file, save_file
 
 from midas.config import EnvConfig, ReplayConfig
 from midas.data.episodes import Episode
-from midas.errors import MidasError
+from midas.errors import MidasError, reason
 from midas.io import atomic_write_json
 
 FieldSpec = dict[str, tuple[tuple[int, ...], str]]  # name -> (shape of one transition, numpy dtype name)
@@ -149,6 +149,8 @@ class TransitionBuffer:
         for name, (shape, dtype) in self.spec.items():
             if name not in arrays or arrays[name].shape != (size, *shape) or arrays[name].dtype != np.dtype(dtype):
                 raise KeyError(f"field {name!r} missing or not of shape {(size, *shape)} and dtype {dtype}")
+            if arrays[name].dtype.kind == "f" and not np.all(np.isfinite(arrays[name])):
+                raise KeyError(f"field {name!r} holds NaN or infinite values")
         self._arrays = {name: np.asarray(arrays[name]).copy() for name in self.spec}
         self._size, self._next = int(counters["size"]), int(counters["next"])
 
@@ -215,8 +217,9 @@ class SuccessBalancedReplay:
             counters = json.loads((folder / "replay.json").read_text())
             for name, buffer in (("main", self.main), ("success", self.success)):
                 buffer.load_state(load_file(str(folder / f"{name}.safetensors")), counters[name])
-        except (OSError, KeyError, json.JSONDecodeError, SafetensorError) as error:
-            raise MidasError(f"Replay state in {str(folder)!r} is missing or malformed ({error}): expected main.safetensors,"
+        except (OSError, KeyError, ValueError, TypeError, SafetensorError) as error:  # ValueError: bad JSON too
+            why = reason(error)
+            raise MidasError(f"Replay state in {str(folder)!r} is missing or malformed ({why}): expected main.safetensors,"
                              " success.safetensors and replay.json.") from None
 
 

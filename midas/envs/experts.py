@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from midas import stop
 from midas.data.episodes import Episode
 from midas.envs.metaworld_env import ChunkedMetaWorldEnv
 from midas.errors import MidasError
@@ -84,6 +85,7 @@ def collect_demonstrations(
     kept: list[Episode] = []
     attempts = 0
     for episode in iter_expert_episodes(env, seed, max_attempts):
+        stop.check()  # a safe point (midas.stop): demonstrations cut short are not written
         attempts += 1
         if episode.success:
             kept.append(episode)
