@@ -24,15 +24,15 @@ from peft import LoraConfig, get_peft_model_state_dict, inject_adapter_in_model,
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
-from midas.config import StageIConfig
+from midas.config import FIELD_RANGES, Config, StageIConfig
 from midas.data.episodes import Episode
-from midas.errors import MidasError
+from midas.errors import MidasError, reason
 from midas.flow_training import ChunkDataset, FlowTrainer, plot_loss
 from midas.io import atomic_directory, atomic_write_json
 from midas.provenance import finish
-from midas.policies.generalist.model import GeneralistConfig, GeneralistPolicy
+from midas.policies.generalist.model import MAX_SIZE, GeneralistConfig, GeneralistPolicy
 from midas.policies.language import InstructionEncoder
-from midas.policies.loading import DEFAULT_GENERALIST, STAGE1_TYPE
+from midas.policies.loading import DEFAULT_GENERALIST, STAGE1_TYPE, check_weights, policy_meta, weights_record
 
 FORMAT_VERSION = 1
 ADAPTER_FILE = "adapter.safetensors"
@@ -98,7 +98,7 @@ def save_stage1_policy(policy: GeneralistPolicy, meta: dict[str, Any], folder: P
     """Write a Stage I policy folder (adapters + head, and ``meta`` as config.json) atomically."""
     with atomic_directory(folder, overwrite=True) as tmp:
         save_file(trainable_state(policy), str(tmp / ADAPTER_FILE))
-        atomic_write_json(tmp / "config.json", meta)
+        atomic_write_json(tmp / "config.json", meta | weights_record(tmp, ADAPTER_FILE))
 
 
 def make_trainable(policy: GeneralistPolicy) -> GeneralistPolicy:
@@ -145,22 +145,37 @@ def stage1_base(folder: Path, meta: dict[str, Any]) -> Path:
 def load_stage1(folder: str | Path, base_override: str | Path | None = None) -> GeneralistPolicy:
     """pi_base^K: the base checkpoint with the saved adapters and head; refuses a base whose weights differ."""
     folder = Path(folder)
-    meta: dict[str, Any] = json.loads((folder / "config.json").read_text())
+    meta = policy_meta(folder)  # a config.json that is not UTF-8 JSON of an object is refused there
     if meta.get("format_version") != FORMAT_VERSION:
         raise MidasError(f"{str(folder)!r} is a Stage I policy of format {meta.get('format_version')!r}: expected {FORMAT_VERSION}.")
+    wrong = [key for key, kind in (("base", str), ("base_sha256", str), ("stage1", dict))
+             if not isinstance(meta.get(key), kind)]
+    if wrong:
+        raise MidasError(f"{str(folder / 'config.json')!r} lacks a valid {wrong[0]!r}: expected the config.json"
+                         " midas bc writes (base, base_sha256 and the stage1 settings).")
+    config = Config.from_dict({"stage1": meta["stage1"]}).stage1  # the types checked, as for a run's config
+    for name in ("lora_rank", "lora_alpha", "lora_dropout"):
+        valid, expected = FIELD_RANGES[name]
+        value = getattr(config, name)
+        if not valid(value) or (name == "lora_rank" and value > MAX_SIZE):
+            raise MidasError(f"{str(folder / 'config.json')!r} has stage1.{name} {value!r}: expected {expected}"
+                             f"{f' up to {MAX_SIZE}' if name == 'lora_rank' else ''}.")
     base = Path(base_override) if base_override is not None else stage1_base(folder, meta)
     policy = GeneralistPolicy.load(base)
     if file_sha256(base / "model.safetensors") != meta["base_sha256"]:
         raise MidasError(f"The base checkpoint {str(base)!r} is not the one {str(folder)!r} was trained on:"
                          " expected weights with SHA-256 " + meta["base_sha256"][:12] + "…")
-    config = StageIConfig(**{k: v for k, v in meta["stage1"].items() if k != "train"})
     add_lora(policy, config)
     try:
         tensors = load_file(str(folder / ADAPTER_FILE))
     except (OSError, SafetensorError, RuntimeError) as error:
-        raise MidasError(f"Cannot read {str(folder / ADAPTER_FILE)!r} ({error}): expected safetensors adapters.") from None
+        raise MidasError(f"Cannot read {str(folder / ADAPTER_FILE)!r} ({reason(error)}): expected safetensors adapters.") from None
     lora = {k[len("lora."):]: v for k, v in tensors.items() if k.startswith("lora.")}
-    result = set_peft_model_state_dict(policy, lora)
+    try:
+        result = set_peft_model_state_dict(policy, lora)
+    except RuntimeError as error:  # tensors of another LoRA rank than the config's
+        raise MidasError(f"Adapters in {str(folder)!r} do not fit the base model and LoRA settings of its config.json"
+                         f" ({reason(error, 120)}).") from None
     if getattr(result, "unexpected_keys", None):
         raise MidasError(f"Adapters in {str(folder)!r} do not fit the base model ({result.unexpected_keys[:3]}).")
     expected = {k for k in trainable_state(policy) if k.startswith("head.")}
@@ -174,6 +189,7 @@ def load_stage1(folder: str | Path, base_override: str | Path | None = None) -> 
                 target.copy_(head[f"head.{name}"])
             else:
                 target.load_state_dict({k[len(f"head.{name}."):]: v for k, v in head.items() if k.startswith(f"head.{name}.")})
+    check_weights(folder, meta)
     for p in policy.parameters():
         p.requires_grad_(False)
     policy.eval()

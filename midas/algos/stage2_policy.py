@@ -29,10 +29,11 @@ from safetensors.torch import load_file, save_file
 from midas.algos.agent import AGENT_SECTIONS, Agent, make_agent
 from midas.config import Config
 from midas.envs.metaworld_env import PROPRIO_STATE
-from midas.errors import MidasError
+from midas.errors import MidasError, reason
 from midas.inputs import policy_fingerprint
 from midas.io import atomic_directory, atomic_write_json
-from midas.policies.loading import DEFAULT_GENERALIST, STAGE2_TYPE, load_policy, policy_meta
+from midas.policies.loading import (DEFAULT_GENERALIST, STAGE2_TYPE, check_weights, load_policy, policy_meta,
+                                    weights_record)
 
 FORMAT_VERSION = 1
 ACTOR_FILE = "actor.safetensors"
@@ -115,7 +116,7 @@ def save_stage2_policy(folder: Path, agent: Agent, config: Config, base_policy, 
     with atomic_directory(folder, overwrite=True) as tmp:
         save_file({k: v.detach().contiguous() for k, v in agent.tensors(agent.acting_modules()).items()},
                   str(tmp / ACTOR_FILE))
-        atomic_write_json(tmp / "config.json", meta)
+        atomic_write_json(tmp / "config.json", meta | weights_record(tmp, ACTOR_FILE))
 
 
 def load_stage2(folder: str | Path) -> AdaptedPolicy:
@@ -130,6 +131,16 @@ def load_stage2(folder: str | Path) -> AdaptedPolicy:
     if missing:
         raise MidasError(f"{str(folder / 'config.json')!r} lacks {missing}: expected the config.json a finished"
                          " midas rl run writes.")
+    shape = meta["chunk_shape"]
+    wrong = [key for key, kind in (("algorithm", str), ("config", dict), ("base", str), ("base_sha256", str))
+             if not isinstance(meta[key], kind)]
+    if not (isinstance(shape, list) and len(shape) == 2 and all(type(n) is int for n in shape)):
+        wrong.append("chunk_shape")
+    if type(meta["embed_dim"]) is not int:
+        wrong.append("embed_dim")
+    if wrong:
+        raise MidasError(f"{str(folder / 'config.json')!r} has a malformed {wrong[0]!r}: expected the config.json a"
+                         " finished midas rl run writes.")
     base_policy = _load_base(folder, meta["base"], meta["base_sha256"])
     chunk_shape = tuple(meta["chunk_shape"])
     if tuple(base_policy.noise_shape) != chunk_shape or base_policy.embed_dim != meta["embed_dim"]:
@@ -138,8 +149,13 @@ def load_stage2(folder: str | Path) -> AdaptedPolicy:
     proprio_state = bool(meta.get("proprio_state", False))  # absent in folders written before the option
     config = Config.from_dict({"stage2": {"algorithm": meta["algorithm"], "proprio_state": proprio_state}}
                               | meta["config"])
-    agent = make_agent(config, meta["embed_dim"], chunk_shape)
+    try:
+        agent = make_agent(config, meta["embed_dim"], chunk_shape)
+    except (RuntimeError, ValueError, TypeError, OverflowError, MemoryError) as error:  # sizes no agent can have
+        raise MidasError(f"{str(folder / 'config.json')!r} describes no agent ({reason(error, 120)}): expected the"
+                         " config.json a finished midas rl run writes.") from None
     _load_actor(agent, folder / ACTOR_FILE)
+    check_weights(folder, meta)
     return AdaptedPolicy(FrozenBase(base_policy, proprio_state), agent, deterministic=True)
 
 
@@ -162,7 +178,7 @@ def _load_actor(agent: Agent, path: Path) -> None:
     try:
         tensors = load_file(str(path))
     except (OSError, SafetensorError, RuntimeError) as error:
-        why = (str(error).strip() or type(error).__name__).splitlines()[0]
+        why = reason(error)
         raise MidasError(f"Cannot read {str(path)!r} ({why}): expected the safetensors actor of a Stage II"
                          " policy.") from None
     modules = agent.acting_modules()

@@ -29,7 +29,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from midas.errors import MidasError
+from midas.errors import MidasError, reason
 from midas.io import atomic_directory, atomic_write_json
 
 CODEBASE_VERSION = "v3.0"
@@ -255,9 +255,10 @@ def _read_table(root: Path, rel: str, columns: tuple[str, ...], what: str = "a m
         raise MidasError(f"Dataset {str(root)!r} has no {rel}: expected {what}.")
     try:
         table = pq.read_table(file)
-    except (pa.ArrowException, OSError) as error:
-        raise MidasError(f"Cannot read {str(file)!r} ({error}): expected a parquet file.") from None
-    missing = [c for c in columns if c not in table.column_names]
+        names = table.column_names
+    except (pa.ArrowException, OSError, ValueError) as error:  # ValueError: names that are not UTF-8
+        raise MidasError(f"Cannot read {str(file)!r} ({reason(error)}): expected a parquet file.") from None
+    missing = [c for c in columns if c not in names]
     if missing:
         raise MidasError(f"{str(file)!r} lacks the column(s) {missing}: expected {list(columns)}.")
     return table
@@ -302,7 +303,7 @@ def read_info(path: str | Path) -> dict[str, Any]:
     except json.JSONDecodeError as error:
         raise MidasError(f"{str(info_file)!r} is not valid JSON ({error.msg} at line {error.lineno}).") from None
     except (OSError, UnicodeDecodeError) as error:
-        raise MidasError(f"Cannot read {str(info_file)!r} ({error}): expected a UTF-8 JSON file.") from None
+        raise MidasError(f"Cannot read {str(info_file)!r} ({reason(error)}): expected a UTF-8 JSON file.") from None
     if not isinstance(info, dict) or not isinstance(info.get("features"), dict) or not isinstance(info.get("midas", {}), dict):
         raise MidasError(f"{str(info_file)!r} is not a dataset description: expected a JSON object with a 'features'"
                          " object (and, if written by midas, a 'midas' object).")
@@ -316,7 +317,7 @@ def read_info(path: str | Path) -> dict[str, Any]:
         if key not in features:
             raise MidasError(f"{str(info_file)!r} has no feature {key!r}: expected the state and the action as 1-D"
                              " features (observation.state and action).")
-        shape = (features.get(key) or {}).get("shape")
+        shape = features[key].get("shape") if isinstance(features[key], dict) else None
         if not (isinstance(shape, list) and len(shape) == 1 and isinstance(shape[0], int) and shape[0] > 0):
             raise MidasError(f"{str(info_file)!r}: feature {key!r} has shape {shape!r}: expected [n] with n > 0.")
     data_path = info.get("data_path", DATA_PATH)
@@ -341,7 +342,7 @@ def _episode_rows(root: Path) -> list[tuple[str, dict[str, Any]]]:
     for file in files:
         table = _read_table(root, str(file.relative_to(root)), _EPISODE_COLUMNS)
         table = table.select([c for c in table.column_names if not c.startswith("stats/")])  # not needed to read
-        rows += [(str(file), row) for row in table.to_pylist()]
+        rows += [(str(file), row) for row in _python(table, file)]
     return rows
 
 
@@ -360,10 +361,20 @@ def _read_tasks(root: Path) -> dict[int, str]:
     if kind is None or not (pa.types.is_string(kind) or pa.types.is_large_string(kind)):
         raise MidasError(f"{file} has no instruction column: expected task_index and the instruction strings as the"
                          " index (LeRobot's layout) or a 'task' column.")
-    indices, texts = table.column("task_index").to_pylist(), table.column(column).to_pylist()
+    indices, texts = (_python(table.select([name]), file) for name in ("task_index", column))
+    indices, texts = [row["task_index"] for row in indices], [row[column] for row in texts]
     if not all(isinstance(i, int) for i in indices) or not all(isinstance(t, str) for t in texts):
         raise MidasError(f"{file} has missing task indices or instructions: expected an integer and a string per row.")
     return dict(zip(indices, texts))
+
+
+def _python(table: pa.Table, file: str | Path) -> list[dict[str, Any]]:
+    """The rows of ``table`` as Python values; a string that is not UTF-8 (a damaged file) is refused by name."""
+    try:
+        return table.to_pylist()
+    except (UnicodeDecodeError, pa.ArrowException, ValueError) as error:
+        raise MidasError(f"Cannot read the values in {str(file)!r} ({reason(error)}): expected a parquet file of"
+                         " valid UTF-8 strings and numbers.") from None
 
 
 def _task_name(instruction: str) -> str:

@@ -10,13 +10,14 @@ with :func:`register_loader`.
 
 from __future__ import annotations
 
+import hashlib
 import importlib
 import json
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from midas.errors import MidasError
+from midas.errors import MidasError, reason
 
 DEFAULT_GENERALIST = Path(__file__).resolve().parent / "checkpoints" / "generalist-ml45"
 
@@ -59,12 +60,44 @@ def policy_meta(path: str | Path | None = None) -> dict[str, Any]:
     """The policy's config.json (its ``type``; Stage I and II policies also record the ``tasks`` they learned)."""
     config = policy_folder(path) / "config.json"
     try:
-        meta = json.loads(config.read_text())
+        meta = json.loads(config.read_bytes())
     except json.JSONDecodeError as error:
         raise MidasError(f"{str(config)!r} is not valid JSON ({error.msg}).") from None
+    except (OSError, ValueError) as error:  # ValueError: not UTF-8
+        raise MidasError(f"Cannot read {str(config)!r} ({reason(error)}): expected a UTF-8 JSON file.") from None
     if not isinstance(meta, dict):
         raise MidasError(f"{str(config)!r} holds no policy description: expected a JSON object with a 'type'.")
     return meta
+
+
+WEIGHTS_SHA256 = "weights_sha256"
+"""The config.json key of a policy folder's weight files' SHA-256 (by file name), written with the folder and checked
+when it loads: a weights file damaged or swapped since, that still parses, is refused. Folders written before midas
+kept it (the shipped generalist) are not checked."""
+
+
+def weights_record(folder: Path, *names: str) -> dict[str, dict[str, str]]:
+    """The ``weights_sha256`` entry of a policy folder's config.json for its weight files ``names``."""
+    return {WEIGHTS_SHA256: {name: hashlib.sha256((Path(folder) / name).read_bytes()).hexdigest() for name in names}}
+
+
+def check_weights(folder: Path, meta: dict[str, Any]) -> None:
+    """Refuse a policy folder whose weight files differ from the SHA-256 its config.json records (if it does)."""
+    record = meta.get(WEIGHTS_SHA256)
+    if record is None:
+        return
+    if not isinstance(record, dict):
+        raise MidasError(f"{str(Path(folder) / 'config.json')!r} has a malformed {WEIGHTS_SHA256}: expected an object"
+                         " of file names and SHA-256 digests.")
+    for name, expected in sorted(record.items()):
+        path = Path(folder) / str(name)
+        try:
+            found = hashlib.sha256(path.read_bytes()).hexdigest()
+        except OSError:
+            found = None
+        if found != expected:
+            raise MidasError(f"The weights file {str(path)!r} does not match the SHA-256 its config.json records:"
+                             " expected the file written with it (this one was damaged or swapped since).")
 
 
 def load_policy(path: str | Path | None = None):
@@ -75,7 +108,7 @@ def load_policy(path: str | Path | None = None):
     if kind is None:  # a run's own config.json (an unfinished midas rl run has no policy/ yet)
         raise MidasError(f"{str(folder / 'config.json')!r} names no policy type: expected a policy folder, or a run"
                          " folder of midas pretrain, bc, rl, adapt or filtered-bc that has finished.")
-    if kind not in LOADERS:
+    if not isinstance(kind, str) or kind not in LOADERS:
         raise MidasError(f"{str(folder)!r} holds a policy of type {kind!r}: expected one of {sorted(LOADERS)}.")
     policy = _resolve(LOADERS[kind])(folder)
     policy.source_folder = folder.resolve()

@@ -24,10 +24,10 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from midas.errors import MidasError
+from midas.errors import MidasError, reason
 from midas.io import atomic_write_json
 from midas.policies.language import LANGUAGE_DIM, InstructionEncoder
-from midas.policies.loading import GENERALIST_TYPE
+from midas.policies.loading import GENERALIST_TYPE, check_weights, weights_record
 
 POLICY_TYPE = GENERALIST_TYPE
 FORMAT_VERSION = 1
@@ -115,6 +115,25 @@ def flow_time_features(t: torch.Tensor, frequencies: torch.Tensor) -> torch.Tens
     """Sinusoidal features of the flow time t in [0, 1]: ``[B] -> [B, 2 len(frequencies)]``."""
     angles = t[:, None] * frequencies[None]
     return torch.cat([angles.sin(), angles.cos()], dim=-1)
+
+
+MAX_SIZE = 4096  # a size in a checkpoint's config above this is damage, not a model (it would allocate gigabytes)
+
+
+def _config_of(values: Any, config_file: Path) -> GeneralistConfig:
+    """The GeneralistConfig a checkpoint's config.json describes: its known fields, each a positive integer."""
+    names = [f.name for f in dataclasses.fields(GeneralistConfig)]
+    if not isinstance(values, dict) or set(values) - set(names):
+        raise MidasError(f"{str(config_file)!r} has an unexpected config (its 'config' is not an object of {names}).")
+    for name, value in values.items():
+        if not (isinstance(value, int) and not isinstance(value, bool) and 0 < value <= MAX_SIZE):
+            raise MidasError(f"{str(config_file)!r} has config {name} {json.dumps(value)[:40]}: expected a positive"
+                             f" integer up to {MAX_SIZE}.")
+    config = GeneralistConfig(**values)
+    if config.width % config.heads:
+        raise MidasError(f"{str(config_file)!r} has config heads {config.heads}, which do not divide its width"
+                         f" {config.width}: expected the config midas wrote with the weights.")
+    return config
 
 
 class GeneralistPolicy(nn.Module):
@@ -242,7 +261,8 @@ class GeneralistPolicy(nn.Module):
         os.chmod(tmp, 0o644)  # safetensors writes 0600
         tmp.replace(folder / "model.safetensors")
         atomic_write_json(folder / "config.json", {"type": POLICY_TYPE, "format_version": FORMAT_VERSION,
-                                                   "config": dataclasses.asdict(self.config), "instructions": texts})
+                                                   "config": dataclasses.asdict(self.config), "instructions": texts,
+                                                   **weights_record(folder, "model.safetensors")})
 
     def save_atomic(self, folder: str | Path) -> None:
         """:meth:`save` into a new folder that replaces ``folder`` only once complete."""
@@ -256,30 +276,40 @@ class GeneralistPolicy(nn.Module):
              expect_action_dim: int | None = None) -> GeneralistPolicy:
         """Load a checkpoint, refusing a corrupt one or one whose chunk length or action size differ from the expected."""
         folder = Path(folder)
+        config_file = folder / "config.json"
         try:
-            meta = json.loads((folder / "config.json").read_text())
+            meta = json.loads(config_file.read_bytes())
         except FileNotFoundError:
             raise MidasError(f"No config.json in {str(folder)!r}: expected a generalist checkpoint folder.") from None
         except json.JSONDecodeError as error:
-            raise MidasError(f"{str(folder / 'config.json')!r} is not valid JSON ({error.msg}).") from None
+            raise MidasError(f"{str(config_file)!r} is not valid JSON ({error.msg}).") from None
+        except (OSError, ValueError) as error:  # ValueError: not UTF-8
+            raise MidasError(f"Cannot read {str(config_file)!r} ({reason(error)}): expected a UTF-8 JSON file.") from None
+        if not isinstance(meta, dict):
+            raise MidasError(f"{str(config_file)!r} holds no policy description: expected a JSON object with a 'type'.")
         if meta.get("type") != POLICY_TYPE or meta.get("format_version") != FORMAT_VERSION:
             raise MidasError(f"{str(folder)!r} holds a {meta.get('type')!r} checkpoint of format {meta.get('format_version')!r}:"
                              f" expected {POLICY_TYPE!r} format {FORMAT_VERSION}.")
-        try:
-            config = GeneralistConfig(**meta["config"])
-        except TypeError as error:
-            raise MidasError(f"{str(folder / 'config.json')!r} has an unexpected config ({error}).") from None
+        config = _config_of(meta.get("config"), config_file)
         for name, expected in (("chunk_size", expect_chunk_size), ("action_dim", expect_action_dim)):
             if expected is not None and getattr(config, name) != expected:
                 raise MidasError(f"Checkpoint {str(folder)!r} has {name} {getattr(config, name)}: expected {expected}.")
         try:
             tensors = load_file(str(folder / "model.safetensors"))
         except (OSError, RuntimeError, SafetensorError) as error:
-            raise MidasError(f"Cannot read {str(folder / 'model.safetensors')!r} ({error}): expected safetensors weights.") from None
+            raise MidasError(f"Cannot read {str(folder / 'model.safetensors')!r} ({reason(error)}): expected safetensors weights.") from None
         table = tensors.pop("instruction_embeddings", None)
         texts = meta.get("instructions", [])
-        cache = dict(zip(texts, table)) if table is not None and len(table) == len(texts) else {}
-        policy = cls(config, InstructionEncoder(cache))
+        if not (isinstance(texts, list) and all(isinstance(t, str) for t in texts)):
+            raise MidasError(f"{str(config_file)!r} has instructions {str(texts)[:60]!r}: expected a list of the"
+                             " instruction strings whose embeddings model.safetensors holds.")
+        cache = (dict(zip(texts, table)) if table is not None and table.ndim == 2 and len(table) == len(texts)
+                 else {})
+        try:
+            policy = cls(config, InstructionEncoder(cache))
+        except (AssertionError, ValueError, RuntimeError, TypeError) as error:  # e.g. heads that do not divide width
+            raise MidasError(f"{str(config_file)!r} describes no model ({reason(error)}): expected the config"
+                             " midas wrote with the weights.") from None
         expected_shapes = {k: tuple(v.shape) for k, v in policy.state_dict().items()}
         found_shapes = {k: tuple(v.shape) for k, v in tensors.items()}
         if expected_shapes != found_shapes:
@@ -287,4 +317,5 @@ class GeneralistPolicy(nn.Module):
             raise MidasError(f"Weights in {str(folder)!r} do not match its config (first differences: {wrong}):"
                              " expected the tensors the config describes.")
         policy.load_state_dict(tensors)
+        check_weights(folder, meta)
         return policy
