@@ -6,6 +6,7 @@ gradient-norm clipping, an optional EMA of the weights, a loss curve in ``metric
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from collections.abc import Sequence
@@ -18,11 +19,13 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from midas import stop
 from midas.checkpoint import (load_optimizer_state, load_state, numpy_rng_state, optimizer_state, restore_numpy_rng,
                               save_state)
 from midas.config import FlowTrainConfig
 from midas.data.episodes import Episode
-from midas.errors import MidasError
+from midas.errors import MidasError, reason
+from midas.io import atomic_write_text, recover_directory
 from midas.runs import MetricsLog
 
 
@@ -119,6 +122,8 @@ class FlowTrainer:
         torch.manual_seed(seed)
         self.step = 0
         self.seconds = 0.0
+        self.window: list[float] = []  # the losses of the steps since the last logged line
+        recover_directory(self.run_dir / "state")
         if (self.run_dir / "state").exists():
             self._resume()
 
@@ -131,26 +136,35 @@ class FlowTrainer:
         tensors.update(opt_tensors)
         tensors["rng.torch"] = torch.get_rng_state()
         save_state(self.run_dir / "state", tensors, {
-            "step": self.step, "seconds": self.seconds, "optimizer": opt_meta,
+            "step": self.step, "seconds": self.seconds, "optimizer": opt_meta, "window": self.window,
             "numpy_rng": numpy_rng_state(self.rng), "config": self.config.__dict__ | {"betas": list(self.config.betas)}})
 
     def _resume(self) -> None:
-        tensors, state = load_state(self.run_dir / "state")
+        folder = self.run_dir / "state"
+        tensors, state = load_state(folder, "midas's flow-matching trainer")
         missing = [n for n in self.params if f"param.{n}" not in tensors]
         if missing:
             raise MidasError(f"The training state in {str(self.run_dir)!r} lacks {missing[:3]}: expected a state of"
                              " this model (same architecture and trainable parameters).")
-        with torch.no_grad():
-            for n, p in self.params.items():
-                p.copy_(tensors[f"param.{n}"])
-            if self.ema is not None:
-                for n in self.ema:
-                    self.ema[n].copy_(tensors[f"ema.{n}"])
-        load_optimizer_state(self.optimizer, "optim", tensors, state["optimizer"])
-        torch.set_rng_state(tensors["rng.torch"])
-        restore_numpy_rng(self.rng, state["numpy_rng"])
-        self.step, self.seconds = int(state["step"]), float(state["seconds"])
-        self.metrics.keep(lambda row: row["step"] <= self.step)  # drop the rows logged after the saved state
+        try:
+            with torch.no_grad():
+                for n, p in self.params.items():
+                    p.copy_(tensors[f"param.{n}"])
+                if self.ema is not None:
+                    for n in self.ema:
+                        self.ema[n].copy_(tensors[f"ema.{n}"])
+            load_optimizer_state(self.optimizer, "optim", tensors, state["optimizer"])
+            torch.set_rng_state(tensors["rng.torch"])
+            restore_numpy_rng(self.rng, state["numpy_rng"])
+            self.step, self.seconds = int(state["step"]), float(state["seconds"])
+            self.window = [float(x) for x in state.get("window", [])]  # absent in states from before it was kept
+        except (KeyError, TypeError, ValueError, RuntimeError, IndexError, AttributeError) as error:
+            why = reason(error)
+            raise MidasError(f"The training state in {str(folder)!r} does not fit this trainer ({why}): expected a"
+                             " state of this model, written by midas.") from None
+        if self.metrics.path.exists():  # drop the rows logged after the saved state (and a line a kill cut short)
+            atomic_write_text(self.metrics.path,
+                              "".join(line + "\n" for line in logged_until(self.metrics.path, self.step)))
 
     # -- loop ----------------------------------------------------------------------------------------------------------
     def train(self, desc: str = "train", quiet: bool = False) -> None:
@@ -158,7 +172,6 @@ class FlowTrainer:
         config = self.config
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.model.train()
-        window: list[float] = []
         with tqdm(total=config.steps, initial=self.step, desc=desc, unit="step", disable=quiet) as bar:
             while self.step < config.steps:
                 started = time.perf_counter()
@@ -178,15 +191,19 @@ class FlowTrainer:
                         torch._foreach_lerp_(list(self.ema.values()), list(self.params.values()), 1 - config.ema_decay)
                 self.step += 1
                 self.seconds += time.perf_counter() - started
-                window.append(loss.item())
+                self.window.append(loss.item())
                 bar.update(1)
                 if self.step % config.log_every == 0 or self.step == config.steps:
-                    mean = float(np.mean(window))
+                    mean = float(np.mean(self.window))
                     self.metrics.append({"step": self.step, "loss": mean, "lr": lr, "seconds": round(self.seconds, 2)})
                     bar.set_postfix(loss=f"{mean:.4f}")
-                    window = []
+                    self.window = []
                 if self.step % config.checkpoint_every == 0 or self.step == config.steps:
                     self._save()
+                elif stop.requested():  # a safe point: SIGINT or SIGTERM under midas.stop.on_signals
+                    self._save()
+                if stop.requested():
+                    raise stop.Interrupted(stop.requested(), self.run_dir / "state")
         self.model.eval()
 
     def final_weights(self) -> dict[str, torch.Tensor]:
@@ -197,6 +214,20 @@ class FlowTrainer:
         with torch.no_grad():
             for n, value in self.final_weights().items():
                 self.params[n].copy_(value)
+
+
+def logged_until(metrics: Path, step: int) -> list[str]:
+    """The lines of a trainer's metrics.jsonl up to ``step``; a line cut short by a kill ends the log there."""
+    lines = []
+    for line in Path(metrics).read_text(errors="replace").splitlines():
+        try:
+            row = json.loads(line)
+            if row["step"] > step:
+                break
+        except (ValueError, KeyError, TypeError):
+            break
+        lines.append(line)
+    return lines
 
 
 def read_metrics(run_dir: str | Path) -> list[dict[str, Any]]:

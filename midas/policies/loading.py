@@ -17,7 +17,7 @@ from typing import Any
 
 from midas.errors import MidasError
 from midas.policies.folders import (DEFAULT_GENERALIST, GENERALIST_TYPE, RUN_POLICIES, STAGE1_TYPE, STAGE2_TYPE,
-                                    policy_folder, policy_meta)
+                                    WEIGHTS_SHA256, check_weights, policy_folder, policy_meta, weights_record)
 
 LOADERS: dict[str, str | Callable[[Path], Any]] = {
     GENERALIST_TYPE: "midas.policies.generalist.model:GeneralistPolicy.load",
@@ -40,7 +40,7 @@ def load_policy(path: str | Path | None = None):
     if kind is None:  # a run's own config.json (an unfinished midas rl run has no policy/ yet)
         raise MidasError(f"{str(folder / 'config.json')!r} names no policy type: expected a policy folder, or a run"
                          " folder of midas pretrain, bc, rl, adapt or filtered-bc that has finished.")
-    if kind not in LOADERS:
+    if not isinstance(kind, str) or kind not in LOADERS:
         raise MidasError(f"{str(folder)!r} holds a policy of type {kind!r}: expected one of {sorted(LOADERS)}.")
     policy = _resolve(LOADERS[kind])(folder)
     policy.source_folder = folder.resolve()
@@ -58,4 +58,5 @@ def _resolve(loader: str | Callable[[Path], Any]) -> Callable[[Path], Any]:
 
 
 __all__ = ["DEFAULT_GENERALIST", "GENERALIST_TYPE", "LOADERS", "RUN_POLICIES", "STAGE1_TYPE", "STAGE2_TYPE",
-           "load_policy", "policy_folder", "policy_meta", "register_loader"]
+           "WEIGHTS_SHA256", "check_weights", "load_policy", "policy_folder", "policy_meta", "register_loader",
+           "weights_record"]
