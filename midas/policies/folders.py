@@ -42,7 +42,11 @@ def policy_folder(path: str | Path | None = None) -> Path:
 
 def policy_meta(path: str | Path | None = None) -> dict[str, Any]:
     """The policy's config.json (its ``type``; Stage I and II policies also record the ``tasks`` they learned)."""
-    config = policy_folder(path) / "config.json"
+    return read_config(policy_folder(path) / "config.json")
+
+
+def read_config(config: Path) -> dict[str, Any]:
+    """A policy folder's config.json as a dict, or one sentence on why it cannot be."""
     try:
         meta = json.loads(config.read_bytes())
     except json.JSONDecodeError as error:

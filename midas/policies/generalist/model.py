@@ -27,7 +27,7 @@ from torch import nn
 from midas.errors import MidasError, reason
 from midas.io import atomic_write_json
 from midas.policies.language import LANGUAGE_DIM, InstructionEncoder
-from midas.policies.folders import GENERALIST_TYPE, check_weights, weights_record
+from midas.policies.folders import GENERALIST_TYPE, check_weights, read_config, weights_record
 
 POLICY_TYPE = GENERALIST_TYPE
 FORMAT_VERSION = 1
@@ -277,16 +277,9 @@ class GeneralistPolicy(nn.Module):
         """Load a checkpoint, refusing a corrupt one or one whose chunk length or action size differ from the expected."""
         folder = Path(folder)
         config_file = folder / "config.json"
-        try:
-            meta = json.loads(config_file.read_bytes())
-        except FileNotFoundError:
-            raise MidasError(f"No config.json in {str(folder)!r}: expected a generalist checkpoint folder.") from None
-        except json.JSONDecodeError as error:
-            raise MidasError(f"{str(config_file)!r} is not valid JSON ({error.msg}).") from None
-        except (OSError, ValueError) as error:  # ValueError: not UTF-8
-            raise MidasError(f"Cannot read {str(config_file)!r} ({reason(error)}): expected a UTF-8 JSON file.") from None
-        if not isinstance(meta, dict):
-            raise MidasError(f"{str(config_file)!r} holds no policy description: expected a JSON object with a 'type'.")
+        if not config_file.exists():
+            raise MidasError(f"No config.json in {str(folder)!r}: expected a generalist checkpoint folder.")
+        meta = read_config(config_file)
         if meta.get("type") != POLICY_TYPE or meta.get("format_version") != FORMAT_VERSION:
             raise MidasError(f"{str(folder)!r} holds a {meta.get('type')!r} checkpoint of format {meta.get('format_version')!r}:"
                              f" expected {POLICY_TYPE!r} format {FORMAT_VERSION}.")
