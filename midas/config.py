@@ -410,6 +410,7 @@ class Config:
     """Everything a midas run is configured by; saved as JSON in every run folder."""
 
     preset: str = "paper"
+    """The preset the values came from (``--preset``): "paper" or "cpu"."""
     env: EnvConfig = field(default_factory=EnvConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     pretrain: PretrainConfig = field(default_factory=PretrainConfig)
@@ -466,7 +467,7 @@ def _override_value(item: str, key: str, raw: str, kind: Any, current: Any) -> A
         value = raw  # a string field takes the text as written ("stage2.precision=bf16", "pretrain.tasks=1")
     given = repr(value) if isinstance(value, str) else json.dumps(value)
     try:
-        value = _typed(value, kind)
+        value = typed_value(value, kind)
     except ValueError:
         example = current if isinstance(current, str) else json.dumps(current)
         raise MidasError(f"Override {item!r}: {key} is {given}: expected {_describe(kind)} ({_annotation(kind)}),"
@@ -477,7 +478,7 @@ def _override_value(item: str, key: str, raw: str, kind: Any, current: Any) -> A
     return value
 
 
-def _typed(value: Any, kind: Any) -> Any:
+def typed_value(value: Any, kind: Any) -> Any:
     """``value`` (as JSON reads it) as a field of type ``kind`` holds it; ValueError if it is not of that type.
 
     Ints are not booleans, floats take ints and must be finite, a tuple reads from a JSON list (of the right length
@@ -500,14 +501,14 @@ def _typed(value: Any, kind: Any) -> Any:
         if ok and origin is tuple and args and args[-1] is not Ellipsis:
             if len(value) != len(args):
                 raise ValueError(kind)
-            value = tuple(_typed(v, k) for v, k in zip(value, args))
+            value = tuple(typed_value(v, k) for v, k in zip(value, args))
         elif ok:
-            value = [_typed(v, args[0]) for v in value] if args else list(value)
+            value = [typed_value(v, args[0]) for v in value] if args else list(value)
             value = tuple(value) if origin is tuple else value
     elif origin in (typing.Union, types.UnionType):
         for option in args:
             with contextlib.suppress(ValueError):
-                return _typed(value, option)
+                return typed_value(value, option)
         ok = False
     elif origin is typing.Literal:
         ok = value in args
@@ -585,11 +586,49 @@ def _build(cls: type, data: Any, where: str) -> Any:
             kwargs[key] = _build(kind, value, f"{where}.{key}")
             continue
         try:
-            kwargs[key] = _typed(value, kind)
+            kwargs[key] = typed_value(value, kind)
         except ValueError:
             raise MidasError(f"Field {key!r} of config section {where!r} is {value!r}: expected {_describe(kind)}"
                              f" ({_annotation(kind)}).") from None
     return cls(**kwargs)
+
+
+@dataclasses.dataclass(frozen=True)
+class FieldDoc:
+    """One value of a config as ``midas config`` lists it."""
+
+    key: str  # "stage2.actor_lr", what --set names
+    kind: Any  # its type annotation
+    value: Any
+    doc: str  # the field's docstring in this file, on one line
+    expected: str | None  # its range from FIELD_RANGES, if it has one
+
+
+def field_docs(config: Any, prefix: str = "") -> list[FieldDoc]:
+    """Every value of ``config`` (a config dataclass) and of its sections, depth first, with its docstring.
+
+    The docstrings are the string literals under the fields in this file, read by docstring_parser (the attribute
+    docstrings that tyro shows in ``--help``); ``Config.preset`` is left out, since ``--preset`` picks the values.
+    """
+    import docstring_parser
+
+    docs = {p.arg_name: " ".join((p.description or "").split())
+            for p in docstring_parser.parse_from_object(type(config)).params if p.args[0] == "attribute"}
+    hints = typing.get_type_hints(type(config))
+    found = []
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if dataclasses.is_dataclass(value):
+            found += field_docs(value, f"{prefix}{f.name}.")
+        elif (prefix, f.name) != ("", "preset"):
+            expected = FIELD_RANGES.get(f.name, (None, None))[1]
+            found.append(FieldDoc(prefix + f.name, hints[f.name], value, docs.get(f.name, ""), expected))
+    return found
+
+
+def describe_type(kind: Any) -> str:
+    """A type annotation as ``midas config`` shows it: ``int``, ``tuple[int, ...]``."""
+    return _annotation(kind)
 
 
 def paper_preset() -> Config:
