@@ -25,7 +25,7 @@ from midas.checkpoint import (load_optimizer_state, load_state, numpy_rng_state,
 from midas.config import FlowTrainConfig
 from midas.data.episodes import Episode
 from midas.errors import MidasError, reason
-from midas.io import atomic_write_text, recover_directory
+from midas.io import recover_directory
 from midas.runs import MetricsLog
 
 
@@ -107,11 +107,13 @@ class FlowTrainer:
     folder that already has a state resumes from it (weights, EMA, optimizer, RNG states, step).
     """
 
-    def __init__(self, model: nn.Module, data: ChunkDataset, config: FlowTrainConfig, run_dir: str | Path, seed: int):
+    def __init__(self, model: nn.Module, data: ChunkDataset, config: FlowTrainConfig, run_dir: str | Path, seed: int,
+                 tensorboard: bool = False):
         check_train_config(config)
         self.model, self.data, self.config = model, data, config
         self.run_dir = Path(run_dir)
-        self.metrics = MetricsLog(self.run_dir / "metrics.jsonl")  # one row per log_every steps
+        # one row per log_every steps; with tensorboard, its loss and lr against the step too (midas.runs)
+        self.metrics = MetricsLog(self.run_dir / "metrics.jsonl", tensorboard, x="step", skip=["seconds"])
         self.params = {name: p for name, p in model.named_parameters() if p.requires_grad}
         if not self.params:
             raise MidasError("The model has no trainable parameters: expected some with requires_grad.")
@@ -163,8 +165,7 @@ class FlowTrainer:
             raise MidasError(f"The training state in {str(folder)!r} does not fit this trainer ({why}): expected a"
                              " state of this model, written by midas.") from None
         if self.metrics.path.exists():  # drop the rows logged after the saved state (and a line a kill cut short)
-            atomic_write_text(self.metrics.path,
-                              "".join(line + "\n" for line in logged_until(self.metrics.path, self.step)))
+            self.metrics.replace(logged_until(self.metrics.path, self.step))
 
     # -- loop ----------------------------------------------------------------------------------------------------------
     def train(self, desc: str = "train", quiet: bool = False) -> None:

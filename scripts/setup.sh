@@ -19,4 +19,5 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install --quiet --disable-pip-version-check --upgrade pip
 # constraints.txt pins torch (the CPU wheel), mujoco, metaworld and gymnasium so no dependency can replace them.
-.venv/bin/python -m pip install --quiet --disable-pip-version-check -c constraints.txt -e ".[dev]"
+# The tensorboard extra too, so that the test suite checks --tensorboard.
+.venv/bin/python -m pip install --quiet --disable-pip-version-check -c constraints.txt -e ".[dev,tensorboard]"

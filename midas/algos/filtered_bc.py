@@ -59,7 +59,7 @@ def check_filtered_bc(config: Config) -> None:
 class FilteredBCRun:
     def __init__(self, stage1_folder: str | Path, task: str, reset: ResetDistribution, demos: list[Episode],
                  config: Config, run_dir: str | Path, seed: int, quiet: bool = False,
-                 provenance: dict[str, Any] | None = None):
+                 provenance: dict[str, Any] | None = None, tensorboard: bool = False):
         check_filtered_bc(config)
         self.config, self.task, self.reset, self.seed, self.quiet = config, task, reset, seed, quiet
         self.provenance = provenance or capture()  # this invocation's: the commit and load behind what it writes
@@ -77,7 +77,7 @@ class FilteredBCRun:
                                       "wall_seconds": 0.0}
         self.log = RunLog(self.run_dir, lambda: {
             "env_steps": self.state["env_steps"], "primitive_steps": self.state["primitive_steps"],
-            "episode": self.state["episodes"], "round": self.state["round"]})
+            "episode": self.state["episodes"], "round": self.state["round"]}, tensorboard)
         if self.state_path.exists():
             self.state = {"wall_seconds": 0.0, **json.loads(self.state_path.read_text())}
             if "metrics_lines" in self.state:  # drop the rows of an uncommitted round (older runs kept no count)

@@ -109,7 +109,8 @@ class Stage2Run:
     """One Stage II run of MiDAS in ``run_dir`` (created, or resumed if it holds a state)."""
 
     def __init__(self, base_policy, task: str, reset: Any, demos: list[Episode], config: Config,
-                 run_dir: str | Path, seed: int, quiet: bool = False, provenance: dict[str, Any] | None = None):
+                 run_dir: str | Path, seed: int, quiet: bool = False, provenance: dict[str, Any] | None = None,
+                 tensorboard: bool = False):
         self.config, self.seed, self.quiet = config, seed, quiet
         self.provenance = provenance or capture()  # this invocation's: the commit and load behind what it writes
         self.run_dir = Path(run_dir)
@@ -127,7 +128,7 @@ class Stage2Run:
         self.counters = Counters(next_eval=0, next_checkpoint=config.stage2.checkpoint_every)
         self.log = RunLog(self.run_dir, lambda: {
             "env_steps": self.counters.env_steps, "online_env_steps": self.counters.online_env_steps,
-            "primitive_steps": self.counters.primitive_steps, "episode": self.counters.episodes})
+            "primitive_steps": self.counters.primitive_steps, "episode": self.counters.episodes}, tensorboard)
         self.pending: dict[str, Any] | None = None  # the online episode whose updates are under way
         recover_directory(self.run_dir / "state")  # what a kill between two renames of a checkpoint left
         if (self.run_dir / "state" / "state.json").exists():

@@ -26,7 +26,8 @@ from midas.provenance import finish
 
 
 def train_stage1(base_path: Path | None, episodes: list[Episode], config: StageIConfig, out: str | Path, seed: int,
-                 quiet: bool = False, provenance: dict[str, Any] | None = None) -> GeneralistPolicy:
+                 quiet: bool = False, provenance: dict[str, Any] | None = None,
+                 tensorboard: bool = False) -> GeneralistPolicy:
     """Fine-tune the base checkpoint on ``episodes``; write ``OUT/policy`` (resumable through ``OUT/train``)."""
     out = Path(out)
     base_folder = Path(base_path) if base_path is not None else DEFAULT_GENERALIST
@@ -35,7 +36,7 @@ def train_stage1(base_path: Path | None, episodes: list[Episode], config: StageI
     torch.manual_seed(seed)
     add_lora(policy, config)
     data = ChunkDataset.from_episodes(episodes, policy.chunk_size)
-    trainer = FlowTrainer(policy, data, config.train, out / "train", seed)
+    trainer = FlowTrainer(policy, data, config.train, out / "train", seed, tensorboard)
     trainer.train(desc=f"stage I {','.join(tasks)}", quiet=quiet)
     trainer.use_final_weights()
     meta = {"type": STAGE1_TYPE, "format_version": FORMAT_VERSION,
@@ -61,7 +62,8 @@ def make_trainable(policy: GeneralistPolicy) -> GeneralistPolicy:
 
 
 def train_from_scratch(episodes: list[Episode], config: StageIConfig, out: str | Path, seed: int,
-                       model_config: GeneralistConfig | None = None, quiet: bool = False) -> GeneralistPolicy:
+                       model_config: GeneralistConfig | None = None, quiet: bool = False,
+                       tensorboard: bool = False) -> GeneralistPolicy:
     """The comparison of the issue: the generalist's architecture, randomly initialised, trained fully on ``episodes``.
 
     Same loss, optimiser, schedule and steps as Stage I; state normalisation from the demonstrations; the instruction
@@ -73,7 +75,7 @@ def train_from_scratch(episodes: list[Episode], config: StageIConfig, out: str |
     policy = GeneralistPolicy(model_config or GeneralistConfig(), InstructionEncoder(cache))
     data = ChunkDataset.from_episodes(episodes, policy.chunk_size)
     policy.set_state_normalization(*map(torch.from_numpy, data.state_statistics()))
-    trainer = FlowTrainer(policy, data, config.train, out / "train", seed)
+    trainer = FlowTrainer(policy, data, config.train, out / "train", seed, tensorboard)
     trainer.train(desc="from scratch", quiet=quiet)
     trainer.use_final_weights()
     policy.save_atomic(out / "policy")

@@ -60,7 +60,7 @@ def collect_task_demos(out: Path, task: str, num: int, seed: int, env_config: En
 
 def pretrain(out: str | Path, tasks: list[str], config: PretrainConfig, model_config: GeneralistConfig,
              seed: int = 0, zero_shot_tasks: list[str] | None = None, env_config: EnvConfig | None = None,
-             command: str = "", quiet: bool = False) -> dict[str, Any]:
+             command: str = "", quiet: bool = False, tensorboard: bool = False) -> dict[str, Any]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     env_config = env_config or EnvConfig(chunk_size=model_config.chunk_size)
@@ -82,7 +82,7 @@ def pretrain(out: str | Path, tasks: list[str], config: PretrainConfig, model_co
     data = ChunkDataset.from_episodes(episodes, model_config.chunk_size, instructions)
     policy = GeneralistPolicy(model_config)
     policy.set_state_normalization(*map(torch.from_numpy, data.state_statistics()))
-    trainer = FlowTrainer(policy, data, config.train, out / "train", seed)
+    trainer = FlowTrainer(policy, data, config.train, out / "train", seed, tensorboard)
     trainer.train(desc="pretrain", quiet=quiet)
     trainer.use_final_weights()
     policy.encoder([TASKS[t].instruction for t in TASKS])  # every known instruction ships with the checkpoint
