@@ -24,21 +24,18 @@ from pathlib import Path
 import numpy as np
 
 from midas.bench import run_midas
+from midas.commands import Call
 from midas.envs.tasks import resolve_tasks
 
 
-def run(cmd: list[str], log: Path) -> None:
-    run_midas(cmd[1:], log)  # cmd starts with "midas"
-
-
-def ensure_demos(args, task: str, seed: int) -> tuple[Path, list[str]]:
+def ensure_demos(args, task: str, seed: int) -> tuple[Path, Call]:
     """The 5 demonstrations of (task, seed), shared by every K."""
     demos = Path(args.runs) / task / f"demos-s{seed}"
-    cmd = ["midas", "demos", "--task", task, "--num", str(max(args.ks)), "--seed", str(seed), "--reset", args.reset,
-           "--out", str(demos), "--overwrite", "--quiet"]
+    call = Call("demos", task=task, num=max(args.ks), seed=seed, reset=args.reset, out=str(demos), overwrite=True,
+                quiet=True)
     if not (demos / "meta" / "info.json").exists():
-        run(cmd, Path(args.runs) / task / f"demos-s{seed}.log")
-    return demos, cmd
+        run_midas(call, Path(args.runs) / task / f"demos-s{seed}.log")
+    return demos, call
 
 
 def cell_name(task: str, k: int | None, seed: int, kind: str) -> str:
@@ -57,27 +54,24 @@ def cell(args, task: str, k: int | None, seed: int, kind: str) -> dict:
     log = runs / f"{name}.log"
     if result_file.exists():
         return json.loads(result_file.read_text())
-    commands = []
-    policy_args: list[str] = []
+    calls = []
+    policy = None
     if kind != "zero-shot":
-        demos, demo_cmd = ensure_demos(args, task, seed)
-        commands.append(demo_cmd)
+        demos, demo_call = ensure_demos(args, task, seed)
+        calls.append(demo_call)
         out = runs / name
-        cmd = ["midas", "bc", "--task", task, "--demos", str(demos), "--num-demos", str(k), "--out", str(out),
-               "--seed", str(seed), "--preset", args.preset, "--quiet"]
-        cmd += ["--from-scratch"] if kind == "scratch" else []
-        cmd += ["--steps", str(args.steps)] if args.steps else []
-        cmd += ["--lr", str(args.lr)] if args.lr else []
+        call = Call("bc", task=task, demos=str(demos), num_demos=k, out=str(out), seed=seed, preset=args.preset,
+                    quiet=True, from_scratch=kind == "scratch", steps=args.steps or None, lr=args.lr or None)
         if not (out / "policy" / "config.json").exists():
-            run(cmd, log)
-        commands.append(cmd)
-        policy_args = ["--policy", str(out)]
-    cmd = ["midas", "eval", *policy_args, "--task", task, "--episodes", str(args.episodes), "--reset", args.reset,
-           "--seed", str(1000 + seed), "--json", str(result_file), "--quiet"]
-    run(cmd, log)
-    commands.append(cmd)
+            run_midas(call, log)
+        calls.append(call)
+        policy = str(out)
+    call = Call("eval", policy=policy, task=task, episodes=args.episodes, reset=args.reset, seed=1000 + seed,
+                json=str(result_file), quiet=True)
+    run_midas(call, log)
+    calls.append(call)
     result = json.loads(result_file.read_text())
-    result["commands"] = [" ".join(c) for c in commands]
+    result["commands"] = [c.command_line() for c in calls]
     result_file.write_text(json.dumps(result))
     return result
 

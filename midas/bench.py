@@ -1,7 +1,9 @@
 """``midas bench``: a resumable grid of (task, method, seed) runs under one protocol, aggregated into side-by-side tables.
 
 Per (task, seed) every method shares the same K scripted demonstrations and the same pi_base^K (Stage I), so the
-columns differ only in the method. Each step is a ``midas`` CLI call with its log beside its output::
+columns differ only in the method. Each step is a ``midas`` command, run in a process of its own as a typed
+:class:`midas.commands.Call` (``python -m midas.worker``), with its log beside its output; the logs and records show
+each call's equivalent command line::
 
     RUNS/TASK/sSEED/demos              midas demos --num K --seed SEED
     RUNS/TASK/sSEED/stage1             midas bc (pi_base^K)
@@ -34,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from midas.commands import Call
 from midas.errors import MidasError
 from midas.evaluation import EVAL_SEED_OFFSET
 from midas.io import atomic_write_json, atomic_write_text, ensure_writable_dir
@@ -42,19 +45,24 @@ from midas.stats import (BOOTSTRAP_RESAMPLES, EXACT_MAX_PAIRS, MIN_PAIRS_FOR_INT
                          STATS_SEED, compare)
 
 
-def run_midas(args: list[str], log: Path) -> None:
-    """Run ``midas ARGS`` single-threaded (two runs share the 2 cores), appending to ``log``; raise on failure."""
+def run_midas(call: Call, log: Path) -> None:
+    """Run ``call`` in a worker process, single-threaded (two runs share the 2 cores), appending its output to
+    ``log`` after the equivalent command line; raise on failure.
+
+    A process per run, not a thread: torch's thread count is fixed when it is first imported, and a run can crash,
+    be killed or leak memory without taking the bench down.
+    """
     log.parent.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     with log.open("a") as handle:
-        handle.write("$ midas " + " ".join(args) + "\n")
+        handle.write("$ " + call.command_line() + "\n")
         handle.flush()
-        done = subprocess.run([sys.executable, "-m", "midas.cli", *args], stdout=handle, stderr=subprocess.STDOUT,
-                              env=env)
+        done = subprocess.run([sys.executable, "-m", "midas.worker", call.to_json()], stdout=handle,
+                              stderr=subprocess.STDOUT, env=env)
     if done.returncode != 0:
         lines = [line for line in log.read_text().splitlines() if line.strip()]
         why = f": {lines[-1]}" if lines and lines[-1].startswith("midas ") else ""  # a MidasError's one line
-        raise MidasError(f"'midas {' '.join(args)}' failed (exit {done.returncode}{why}); see {log}.")
+        raise MidasError(f"'{call.command_line()}' failed (exit {done.returncode}{why}); see {log}.")
 
 
 @dataclass(frozen=True)
@@ -119,6 +127,7 @@ class BenchConfig:
     base: str | None = None
     episodes: int = 50
     workers: int = 2
+    tensorboard: bool = False  # the runs also write TensorBoard scalars (midas.runs)
 
 
 def validate(config: BenchConfig) -> BenchConfig:
@@ -149,28 +158,23 @@ class Bench:
         self.config, self.quiet = validate(config), quiet
 
     # -- one run -------------------------------------------------------------------------------------------------------
-    def _midas(self, args: list[str], log: Path) -> list[str]:
-        run_midas(args, log)
-        return ["midas", *args]
-
     def folder(self, task: str, seed: int) -> Path:
         return self.config.runs / task / f"s{seed}"
 
-    def _prerequisites(self, task: str, seed: int) -> list[list[str]]:
+    def _prerequisites(self, task: str, seed: int) -> list[Call]:
         """The demos and pi_base^K of (task, seed), made once and shared by every method: the (task, seed) folder's
         lock is waited for, so that a second worker, or a second bench over the same runs folder, finds them made."""
         c, folder = self.config, self.folder(task, seed)
-        demos = ["demos", "--task", task, "--num", str(c.num_demos), "--seed", str(seed), "--reset", c.reset,
-                 "--out", str(folder / "demos"), "--overwrite", "--quiet"]
-        stage1 = ["bc", "--task", task, "--demos", str(folder / "demos"), "--out", str(folder / "stage1"),
-                  "--seed", str(seed), "--preset", c.preset, "--quiet"] + (["--base", c.base] if c.base else [])
-        stage1 += [item for s in c.overrides for item in ("--set", s)]
+        demos = Call("demos", task=task, num=c.num_demos, seed=seed, reset=c.reset, out=str(folder / "demos"),
+                     overwrite=True, quiet=True)
+        stage1 = Call("bc", task=task, demos=str(folder / "demos"), out=str(folder / "stage1"), seed=seed,
+                      preset=c.preset, quiet=True, base=c.base, set=tuple(c.overrides), tensorboard=c.tensorboard)
         with run_lock(folder, "bench", wait=True):
             if not (folder / "demos" / "meta" / "info.json").exists():
-                self._midas(demos, folder / "demos.log")
+                run_midas(demos, folder / "demos.log")
             if not (folder / "stage1" / "policy" / "config.json").exists():
-                self._midas(stage1, folder / "stage1.log")
-        return [["midas", *demos], ["midas", *stage1]]
+                run_midas(stage1, folder / "stage1.log")
+        return [demos, stage1]
 
     def result_path(self, task: str, method: str, seed: int) -> Path:
         folder = self.folder(task, seed)
@@ -180,27 +184,22 @@ class Bench:
         """Make (task, method, seed) if it is not finished; return its record."""
         c, spec, folder = self.config, METHODS[method], self.folder(task, seed)
         result = self.result_path(task, method, seed)
-        commands = self._prerequisites(task, seed) if spec.policy == "stage1" or spec.kind == "rl" else []
+        calls = self._prerequisites(task, seed) if spec.policy == "stage1" or spec.kind == "rl" else []
         policy = str(folder / "stage1") if spec.policy == "stage1" else c.base
         if spec.kind == "eval":
-            args = ["eval", "--task", task, "--episodes", str(c.episodes), "--reset", c.reset,
-                    "--seed", str(EVAL_SEED_OFFSET + seed), "--json", str(result), "--quiet"]
-            args += ["--policy", policy] if policy else []
+            call = Call("eval", task=task, episodes=c.episodes, reset=c.reset, seed=EVAL_SEED_OFFSET + seed,
+                        json=str(result), quiet=True, policy=policy)
             if not result.exists():
-                self._midas(args, folder / f"{method}.log")
-            commands.append(["midas", *args])
+                run_midas(call, folder / f"{method}.log")
         else:
             run_dir, command = folder / method, "rl" if spec.kind == "rl" else "filtered-bc"
-            sets = [*c.overrides, *spec.overrides, f"stage2.eval_episodes={c.episodes}"]
-            args = [command, "--task", task, "--demos", str(folder / "demos"), "--reset", c.reset,
-                    "--seed", str(seed), "--preset", c.preset, "--out", str(run_dir), "--quiet"]
-            args += ["--base", policy] if policy else []
-            args += [item for s in sets for item in ("--set", s)]
+            sets = (*c.overrides, *spec.overrides, f"stage2.eval_episodes={c.episodes}")
+            call = Call(command, task=task, demos=str(folder / "demos"), reset=c.reset, seed=seed, preset=c.preset,
+                        out=str(run_dir), quiet=True, base=policy, set=sets, tensorboard=c.tensorboard)
             if not result.exists():
-                resume = [command, "--resume", str(run_dir), "--quiet"]
-                self._midas(resume if (run_dir / "run.json").exists() else args, folder / f"{method}.log")
-            commands.append(["midas", *args])
-        return record(task, method, seed, result, commands)
+                resume = Call(command, resume=str(run_dir), quiet=True, tensorboard=c.tensorboard)
+                run_midas(resume if (run_dir / "run.json").exists() else call, folder / f"{method}.log")
+        return record(task, method, seed, result, [*calls, call])
 
     # -- the grid ------------------------------------------------------------------------------------------------------
     def jobs(self) -> list[tuple[str, str, int]]:
@@ -247,12 +246,10 @@ class Bench:
     def command_line(self) -> str:
         """The midas bench command that makes this grid (run folders as given)."""
         c = self.config
-        words = ["midas bench", "--tasks", ",".join(c.tasks), "--methods", ",".join(c.methods),
-                 "--seeds", ",".join(map(str, c.seeds)) + ("," if len(c.seeds) == 1 else ""), "--num-demos",
-                 str(c.num_demos), "--reset", c.reset, "--preset", c.preset, "--episodes", str(c.episodes),
-                 "--out", str(c.out), "--runs", str(c.runs)]
-        words += [w for s in c.overrides for w in ("--set", s)] + (["--base", c.base] if c.base else [])
-        return " ".join(words)
+        seeds = ",".join(map(str, c.seeds)) + ("," if len(c.seeds) == 1 else "")
+        return Call("bench", tasks=",".join(c.tasks), methods=",".join(c.methods), seeds=seeds, num_demos=c.num_demos,
+                    reset=c.reset, preset=c.preset, episodes=c.episodes, out=str(c.out), runs=str(c.runs),
+                    set=tuple(c.overrides), base=c.base, tensorboard=c.tensorboard).command_line()
 
     def aggregate(self, records: list[dict[str, Any]], seconds: float | None = None) -> None:
         c = self.config
@@ -300,12 +297,12 @@ def read_record(path: Path) -> dict[str, Any]:
 EVAL_SETTINGS = ("policy", "task", "instruction", "reset", "seed", "episodes", "max_steps", "num_envs")
 
 
-def record(task: str, method: str, seed: int, result: Path, commands: list[list[str]]) -> dict[str, Any]:
+def record(task: str, method: str, seed: int, result: Path, calls: list[Call]) -> dict[str, Any]:
     """The per-run record of a finished run: its numbers, and what is needed to trust and redo them."""
     data = json.loads(result.read_text())
     rec = {"task": task, "method": method, "seed": seed, "success_rate": data["success_rate"],
            "episodes": data["episodes"], "ci95": data.get("ci95"), "mean_length": data.get("mean_length"),
-           "commands": [" ".join(c) for c in commands], "eval_seed": data.get("seed"),
+           "commands": [call.command_line() for call in calls], "eval_seed": data.get("seed"),
            "provenance": data.get("provenance")}  # None: written before midas recorded it
     if METHODS[method].kind == "eval":
         rec["config"] = {k: data[k] for k in EVAL_SETTINGS if k in data}

@@ -6,7 +6,6 @@ without a traceback.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import os
@@ -15,9 +14,9 @@ import time
 import warnings
 from pathlib import Path
 
+from midas.commands import (COMMANDS, AdaptArgs, BcArgs, BenchArgs, Command, ConfigArgs, DemosArgs, EnvsArgs,
+                            EvalArgs, FilteredBcArgs, InspectArgs, PretrainArgs, RecordsProvenance, RlArgs, RunInputs)
 from midas.errors import MidasError
-
-DEFAULT_RESET = "full"  # the in-distribution protocol resets, chosen in results/stage1/README.md
 
 
 def _quiet_third_party() -> None:
@@ -28,7 +27,7 @@ def _quiet_third_party() -> None:
 
 
 # -- midas envs ---------------------------------------------------------------------------------------------------------
-def cmd_envs(args: argparse.Namespace) -> int:
+def cmd_envs(args: EnvsArgs) -> int:
     from midas.envs.tasks import SPLITS, TASKS, resolve_tasks
 
     names = resolve_tasks(args.split) if args.split else list(TASKS)
@@ -62,7 +61,7 @@ def _summary_lines(episodes, path: Path) -> list[str]:
     return lines
 
 
-def cmd_demos(args: argparse.Namespace) -> int:
+def cmd_demos(args: DemosArgs) -> int:
     from tqdm import tqdm
 
     from midas.config import EnvConfig
@@ -98,7 +97,7 @@ def cmd_demos(args: argparse.Namespace) -> int:
 
 
 # -- midas inspect ------------------------------------------------------------------------------------------------------
-def cmd_inspect(args: argparse.Namespace) -> int:
+def cmd_inspect(args: InspectArgs) -> int:
     from midas.data.episodes import read_episodes, read_info
 
     episodes = read_episodes(args.path)
@@ -120,7 +119,7 @@ def _override(config, **values):
     return dataclasses.replace(config, **{k: v for k, v in values.items() if v is not None})
 
 
-def cmd_pretrain(args: argparse.Namespace) -> int:
+def cmd_pretrain(args: PretrainArgs) -> int:
     from midas.config import get_preset
     from midas.envs.tasks import resolve_tasks
     from midas.locks import run_lock
@@ -139,7 +138,7 @@ def cmd_pretrain(args: argparse.Namespace) -> int:
     command = "midas " + " ".join(sys.argv[1:]) if args.command_line is None else args.command_line
     with run_lock(Path(args.out), "pretrain"):
         report = pretrain(args.out, tasks, config, GeneralistConfig(), seed=args.seed, zero_shot_tasks=zero_shot,
-                          command=command, quiet=args.quiet)
+                          command=command, quiet=args.quiet, tensorboard=args.tensorboard)
     print(Path(args.out, "report.md").read_text())
     print(f"policy: {Path(args.out, 'policy')}  ({report['checkpoint_bytes'] / 1e6:.1f} MB)")
     return 0
@@ -199,7 +198,7 @@ def _check_bc_folder(out: Path, record: dict) -> None:
                          " --out, or the same inputs to continue it.")
 
 
-def cmd_bc(args: argparse.Namespace) -> int:
+def cmd_bc(args: BcArgs) -> int:
     import dataclasses
 
     from midas.data.episodes import read_episodes
@@ -223,8 +222,9 @@ def cmd_bc(args: argparse.Namespace) -> int:
     record = as_json({"run": "bc", "task": task.name, "demos": args.demos, "num_demos": len(episodes),
                       "demo_seeds": [ep.seed for ep in episodes], "demos_sha256": demos_fingerprint(episodes),
                       "base": args.base, "base_sha256": None if args.from_scratch else policy_fingerprint(args.base),
-                      "from_scratch": args.from_scratch, "seed": args.seed, "preset": args.preset, "set": args.set,
-                      "steps": args.steps, "lr": args.lr, "stage1": dataclasses.asdict(stage1)})
+                      "from_scratch": args.from_scratch, "seed": args.seed, "preset": args.preset,
+                      "set": list(args.set) or None, "steps": args.steps, "lr": args.lr,
+                      "stage1": dataclasses.asdict(stage1)})
     _check_bc_folder(out, record)  # before the lock: a folder of other inputs is refused without touching it
     from midas.algos.stage1 import train_from_scratch, train_stage1  # peft: seconds to import, after the checks
 
@@ -232,11 +232,12 @@ def cmd_bc(args: argparse.Namespace) -> int:
         _check_bc_folder(out, record)  # again under the lock: what another command may have written meanwhile
         atomic_write_json(out / "run.json", record)
         if args.from_scratch:
-            train_from_scratch(episodes, stage1, out, args.seed, quiet=args.quiet)  # a generalist folder: no provenance
+            train_from_scratch(episodes, stage1, out, args.seed, quiet=args.quiet,
+                               tensorboard=args.tensorboard)  # a generalist folder: no provenance
             print(f"From-scratch policy (K = {len(episodes)}) written to {out / 'policy'}")
         else:
             train_stage1(Path(args.base) if args.base else None, episodes, stage1, out, args.seed, quiet=args.quiet,
-                         provenance=args.provenance)
+                         provenance=args.provenance, tensorboard=args.tensorboard)
             print(f"Stage I policy (pi_base^K, K = {len(episodes)}) written to {out / 'policy'}")
     return 0
 
@@ -249,17 +250,22 @@ def _config(preset: str, overrides: list[str] | None):
 
 
 def _stage2(run_dir: Path, policy, task: str, episodes, reset_spec: str, config, seed: int, quiet: bool,
-            provenance: dict) -> dict:
+            provenance: dict, tensorboard: bool) -> dict:
     from midas.algos.online import Stage2Run
     from midas.envs.resets import parse_reset
 
     run = Stage2Run(policy, task, parse_reset(reset_spec, task), episodes, config, run_dir, seed, quiet=quiet,
-                    provenance=provenance)
+                    provenance=provenance, tensorboard=tensorboard)
     return run.train()
 
 
 RUN_KEYS = ("task", "base", "demos", "reset", "preset", "seed", "set")  # run.json: what a resume is given back
 INPUT_NAMES = {"demos_sha256": "the demonstrations in --demos", "base_sha256": "the weights of --base"}
+
+
+def _run_value(args: RunInputs, key: str):
+    """An argument as run.json records it: the --set values as a list, or None (null) when none were given."""
+    return (list(args.set) or None) if key == "set" else getattr(args, key)
 
 
 def _check_new_folder(out: Path) -> None:
@@ -269,7 +275,7 @@ def _check_new_folder(out: Path) -> None:
         raise MidasError(f"Run folder {str(out)!r} already exists: expected a new path, or --resume {str(out)!r}.")
 
 
-def _resume_args(args: argparse.Namespace, command: str) -> None:
+def _resume_args(args: RunInputs, command: str) -> None:
     """Fill the arguments of an interrupted run from its run.json, or check a new run's; writes nothing (the run.json
     of a new run is written under the folder's lock, by ``_start_run``)."""
     if args.resume:
@@ -281,14 +287,14 @@ def _resume_args(args: argparse.Namespace, command: str) -> None:
             raise MidasError(f"{args.resume!r} is a run folder of midas {saved['run']}: expected one of midas"
                              f" {command}.")
         for key in ("task", "base", "set"):  # None unless given; the run's own values come from run.json
-            given = getattr(args, key, None)
+            given = _run_value(args, key)
             if given is not None and given != saved.get(key):
                 raise MidasError(f"--{key} cannot change a resumed run ({args.resume!r} was started with"
                                  f" {saved.get(key)!r}): expected --resume RUN_DIR alone"
                                  f"{' or with --online-env-steps N' if command == 'rl' else ''}.")
         for key in RUN_KEYS:
             if key in saved:
-                setattr(args, key, saved[key])
+                setattr(args, key, tuple(saved[key] or ()) if key == "set" else saved[key])
         args.out = args.resume
         return
     missing = [name for name in ("task", "out") if getattr(args, name) is None]
@@ -303,7 +309,7 @@ def _resume_args(args: argparse.Namespace, command: str) -> None:
     parse_reset(args.reset, args.task)
 
 
-def _start_run(args: argparse.Namespace, command: str, inputs: dict) -> None:
+def _start_run(args: RunInputs, command: str, inputs: dict) -> None:
     """Under the run folder's lock: a new run's folder must still hold nothing, and its run.json (the arguments and
     the fingerprints of the inputs) is written now; a resumed run's inputs must be those it was started with."""
     from midas.inputs import check_resumed_inputs
@@ -315,11 +321,11 @@ def _start_run(args: argparse.Namespace, command: str, inputs: dict) -> None:
         check_resumed_inputs(out, saved.get("inputs", {}), inputs, INPUT_NAMES)
         return
     _check_new_folder(out)
-    atomic_write_json(out / "run.json", {"run": command, **{k: getattr(args, k) for k in RUN_KEYS if hasattr(args, k)},
+    atomic_write_json(out / "run.json", {"run": command, **{k: _run_value(args, k) for k in RUN_KEYS},
                                          "inputs": inputs})
 
 
-def _extend_run(args: argparse.Namespace) -> None:
+def _extend_run(args: RlArgs) -> None:
     """Record a new online budget for a resumed run in its run.json, so that later resumes keep it."""
     from midas.io import atomic_write_json, recover_directory
 
@@ -332,13 +338,13 @@ def _extend_run(args: argparse.Namespace) -> None:
     if args.online_env_steps <= done:
         raise MidasError(f"--online-env-steps {args.online_env_steps}: the run in {args.resume!r} already has {done}"
                          " online chunks; expected more.")
-    args.set = [item for item in (args.set or []) if not item.startswith("stage2.online_env_steps=")]
-    args.set.append(f"stage2.online_env_steps={args.online_env_steps}")
+    args.set = (*[item for item in args.set if not item.startswith("stage2.online_env_steps=")],
+                f"stage2.online_env_steps={args.online_env_steps}")
     saved = json.loads((Path(args.resume) / "run.json").read_text())
-    atomic_write_json(Path(args.resume) / "run.json", saved | {"set": args.set})
+    atomic_write_json(Path(args.resume) / "run.json", saved | {"set": list(args.set)})
 
 
-def _read_demos(args: argparse.Namespace):
+def _read_demos(args: RunInputs):
     """The demonstrations of ``--demos``, refused unless they are successes of ``--task``."""
     from midas.data.episodes import read_episodes
     from midas.inputs import check_demos
@@ -348,7 +354,7 @@ def _read_demos(args: argparse.Namespace):
     return episodes
 
 
-def cmd_rl(args: argparse.Namespace) -> int:
+def cmd_rl(args: RlArgs) -> int:
     from midas.algos.online import check_stage2
     from midas.inputs import check_base, demos_fingerprint, policy_fingerprint
     from midas.locks import run_lock
@@ -370,13 +376,13 @@ def cmd_rl(args: argparse.Namespace) -> int:
         if args.online_env_steps is not None:
             _extend_run(args)
         result = _stage2(Path(args.out), policy, args.task, episodes, args.reset, _config(args.preset, args.set),
-                         args.seed, args.quiet, args.provenance)
+                         args.seed, args.quiet, args.provenance, args.tensorboard)
     print(f"{args.task}: Stage II success {100 * result['success_rate']:.1f} % over {result['episodes']} episodes"
           f" (95 % CI {100 * result['ci95'][0]:.1f}-{100 * result['ci95'][1]:.1f}); run folder {args.out}")
     return 0
 
 
-def cmd_adapt(args: argparse.Namespace) -> int:
+def cmd_adapt(args: AdaptArgs) -> int:
     """Demos (collected or given), Stage I, evaluation of pi_base^K, Stage II, final evaluation: one run folder."""
     import contextlib
 
@@ -424,7 +430,7 @@ def cmd_adapt(args: argparse.Namespace) -> int:
             demos, episodes = Path(args.demos), given
         if not (out / "stage1" / "policy" / "config.json").exists():
             train_stage1(Path(args.base) if args.base else None, episodes, config.stage1, out / "stage1", args.seed,
-                         quiet=args.quiet, provenance=args.provenance)
+                         quiet=args.quiet, provenance=args.provenance, tensorboard=args.tensorboard)
         bc_eval = out / "stage1" / "eval.json"
         if not bc_eval.exists():
             result = evaluate(load_policy(out / "stage1"), args.task, config.stage2.eval_episodes, reset,
@@ -432,7 +438,7 @@ def cmd_adapt(args: argparse.Namespace) -> int:
             atomic_write_json(bc_eval, result.to_dict() | {"provenance": finish(args.provenance)})
         bc = json.loads(bc_eval.read_text())
         rl = _stage2(out / "stage2", load_policy(out / "stage1"), args.task, episodes, args.reset, config, args.seed,
-                     args.quiet, args.provenance)
+                     args.quiet, args.provenance, args.tensorboard)
         summary = {"task": args.task, "demos": len(episodes), "reset": args.reset, "preset": args.preset,
                    "seed": args.seed, "bc_success_rate": bc["success_rate"], "midas_success_rate": rl["success_rate"],
                    "episodes": rl["episodes"]}  # no provenance: a resume rewrites this; stage1/ and stage2/ keep theirs
@@ -442,7 +448,7 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_filtered_bc(args: argparse.Namespace) -> int:
+def cmd_filtered_bc(args: FilteredBcArgs) -> int:
     from midas.algos.filtered_bc import FilteredBCRun, check_filtered_bc
     from midas.envs.resets import parse_reset
     from midas.inputs import STAGE1_TYPE, check_base, demos_fingerprint, policy_fingerprint
@@ -461,7 +467,7 @@ def cmd_filtered_bc(args: argparse.Namespace) -> int:
     with run_lock(Path(args.out), "filtered-bc"):
         _start_run(args, "filtered-bc", inputs)
         run = FilteredBCRun(args.base, args.task, parse_reset(args.reset, args.task), episodes, config, Path(args.out),
-                            args.seed, quiet=args.quiet, provenance=args.provenance)
+                            args.seed, quiet=args.quiet, provenance=args.provenance, tensorboard=args.tensorboard)
         result = run.train()
     print(f"{args.task}: Filtered BC success {100 * result['success_rate']:.1f} % over {result['episodes']} episodes"
           f" (95 % CI {100 * result['ci95'][0]:.1f}-{100 * result['ci95'][1]:.1f}); run folder {args.out}")
@@ -477,16 +483,16 @@ def _seeds(text: str) -> list[int]:
         raise MidasError(f"--seeds {text!r} is not a count or a comma-separated list of integers.") from None
 
 
-def cmd_bench(args: argparse.Namespace) -> int:
+def cmd_bench(args: BenchArgs) -> int:
     from midas.bench import Bench, BenchConfig
     from midas.locks import run_lock
 
     out = Path(args.out)
     config = BenchConfig(tasks=[args.tasks], methods=[m for m in args.methods.split(",") if m], seeds=_seeds(args.seeds),
                          out=out, runs=Path(args.runs or Path("runs", "bench", out.name)), num_demos=args.num_demos,
-                         reset=args.reset, preset=args.preset, overrides=args.set or [], base=args.base,
-                         episodes=args.episodes, workers=args.workers)
-    merge = [Path(d) for d in args.merge or []]
+                         reset=args.reset, preset=args.preset, overrides=list(args.set), base=args.base,
+                         episodes=args.episodes, workers=args.workers, tensorboard=args.tensorboard)
+    merge = [Path(d) for d in args.merge]
     for folder in merge:
         if not (folder / "runs").is_dir():
             raise MidasError(f"--merge {folder} has no runs/ folder: expected the --out folder of a midas bench.")
@@ -506,7 +512,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 # -- midas eval ---------------------------------------------------------------------------------------------------------
-def cmd_eval(args: argparse.Namespace) -> int:
+def cmd_eval(args: EvalArgs) -> int:
     import contextlib
 
     from midas.config import EnvConfig
@@ -532,190 +538,129 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
-# -- parser -------------------------------------------------------------------------------------------------------------
-def build_parser() -> argparse.ArgumentParser:
-    from midas.bench import METHODS as BENCH_METHODS
-
-    parser = argparse.ArgumentParser(
-        prog="midas", description="MiDAS: adapt generalist robot policies to new tasks from minimal data.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-
-    p = sub.add_parser("envs", help="list the Meta-World tasks, their instructions and the splits",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--split", help="only the tasks of this split (MT50, ML45-train, ML45-test, ML10-train, ML10-test)"
-                   " or a comma-separated list of tasks")
-    p.add_argument("--json", action="store_true", help="print machine-readable JSON")
-    p.set_defaults(func=cmd_envs)
-
-    p = sub.add_parser("demos", help="collect successful scripted-expert demonstrations of a task",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--task", required=True, help="Meta-World task name, e.g. door-lock")
-    p.add_argument("--num", type=int, default=1, help="K: successful demonstrations to keep")
-    p.add_argument("--seed", type=int, default=0, help="seed of the reset configurations")
-    p.add_argument("--reset", default="near:0.02",
-                   help="reset distribution: full, fixed[:V] or near:R[:V] (R metres around Meta-World variation V)")
-    p.add_argument("--out", required=True, help="output dataset folder (LeRobot v3.0 layout); must not exist yet")
-    p.add_argument("--max-tries", type=int, default=None, help="give up after this many episodes (default 10 x num)")
-    p.add_argument("--max-steps", type=int, default=500, help="primitive-step limit of an episode")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing output folder (only once complete)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=cmd_demos)
-
-    p = sub.add_parser("pretrain", help="pretrain the embedded generalist on scripted demos of many tasks (resumable)",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--tasks", default=None, help="split or comma-separated tasks (default: the preset's, ML45-train)")
-    p.add_argument("--demos-per-task", type=int, default=None, help="scripted demos per task (default: preset's, 50)")
-    p.add_argument("--out", required=True, help="run folder; running again on it resumes")
-    p.add_argument("--zero-shot-tasks", default=None,
-                   help="held-out tasks evaluated zero-shot (default: the split's test half, e.g. ML45-test)")
-    p.add_argument("--steps", type=int, default=None, help="training steps (default: preset's)")
-    p.add_argument("--batch-size", type=int, default=None, help="batch size (default: preset's)")
-    p.add_argument("--eval-episodes", type=int, default=None, help="evaluation episodes per task (default: preset's, 50)")
-    p.add_argument("--preset", default="cpu", help="hyper-parameter preset: paper or cpu")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--command-line", default=None, help=argparse.SUPPRESS)
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.set_defaults(func=cmd_pretrain)
-
-    p = sub.add_parser("bc", help="Stage I: LoRA behaviour cloning of the generalist on K demonstrations (resumable)",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--task", required=True, help="Meta-World task the demonstrations show")
-    p.add_argument("--demos", required=True, help="demonstration dataset (from midas demos)")
-    p.add_argument("--num-demos", type=int, default=None, help="K: use only the first K demonstrations (default: all)")
-    p.add_argument("--out", required=True, help="run folder (OUT/policy is pi_base^K); running again on it resumes")
-    p.add_argument("--base", default=None, help="base generalist checkpoint (default: the shipped one)")
-    p.add_argument("--preset", default="cpu", help="hyper-parameter preset: paper or cpu")
-    p.add_argument("--steps", type=int, default=None, help="override the preset's training steps")
-    p.add_argument("--lr", type=float, default=None, help="override the preset's peak learning rate")
-    p.add_argument("--set", action="append", default=None, metavar="SECTION.FIELD=VALUE",
-                   help="override one config value (repeatable), e.g. --set stage1.lora_rank=16")
-    p.add_argument("--from-scratch", action="store_true",
-                   help="comparison: train the generalist's architecture from random weights instead (no LoRA, no base)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=cmd_bc)
-
-    for name, helptext in (("rl", "Stage II: MiDAS residual RL on a given pi_base^K (resumable); DICE-RL and DSRL"
-                                  " with --set stage2.algorithm=dice-rl|dsrl"),
-                           ("adapt", "demos, Stage I, Stage II and final evaluation in one run folder (resumable)"),
-                           ("filtered-bc", "baseline: rounds of rollouts of pi_base^K, successes kept, Stage I"
-                                           " retrained on them (resumable)")):
-        p = sub.add_parser(name, help=helptext, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-        p.add_argument("--task", default=None, help="Meta-World task name (required unless --resume)")
-        if name == "filtered-bc":
-            p.add_argument("--base", default=None, help="pi_base^K: a midas bc run or policy folder")
-            p.add_argument("--demos", default=None, help="the K demonstrations pi_base^K was cloned on")
-        elif name == "rl":
-            p.add_argument("--base", default=None, help="pi_base^K: a midas bc run or policy folder (default: the"
-                           " shipped generalist, i.e. the no-Stage-I ablation)")
-            p.add_argument("--demos", default=None, help="the K demonstrations (dataset folder from midas demos)")
-        else:
-            p.add_argument("--base", default=None, help="base generalist checkpoint (default: the shipped one)")
-            p.add_argument("--demos", default="1", help="K (collect K scripted demonstrations) or a dataset folder")
-        p.add_argument("--reset", default=DEFAULT_RESET, help="reset distribution of demos, training and evaluation")
-        p.add_argument("--out", default=None, help="run folder (must be new)")
-        p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue an interrupted run")
-        if name == "rl":
-            p.add_argument("--online-env-steps", type=int, default=None, metavar="N",
-                           help="with --resume: continue the run (finished or not) to N online chunks; a finished"
-                                " run's final evaluation is kept as final_eval_<chunks>.json")
-        p.add_argument("--preset", default="cpu", help="hyper-parameter preset: paper or cpu")
-        p.add_argument("--set", action="append", default=None, metavar="SECTION.FIELD=VALUE",
-                       help="override one config value (repeatable), e.g. --set stage2.online_env_steps=2000")
-        p.add_argument("--seed", type=int, default=0)
-        p.add_argument("--quiet", action="store_true", help="no progress bars")
-        p.set_defaults(func={"rl": cmd_rl, "adapt": cmd_adapt, "filtered-bc": cmd_filtered_bc}[name])
-
-    p = sub.add_parser("bench", help="a resumable grid of tasks x methods x seeds, aggregated into side-by-side tables",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--tasks", default="ML45-test", help="split or comma-separated tasks")
-    p.add_argument("--methods", default="zero-shot,bc,midas",
-                   help="comma-separated methods: " + ", ".join(BENCH_METHODS))
-    p.add_argument("--seeds", default="3", help="number of seeds (0..N-1) or a comma-separated list ('2,' = seed 2)")
-    p.add_argument("--out", required=True, help="results folder: table.md, curves/, results.json, runs/")
-    p.add_argument("--runs", default=None, help="run folders (default: runs/bench/NAME-OF-OUT; not for git)")
-    p.add_argument("--num-demos", type=int, default=1, help="K demonstrations per (task, seed)")
-    p.add_argument("--reset", default=DEFAULT_RESET, help="reset distribution of demos, training and evaluation")
-    p.add_argument("--preset", default="cpu", help="hyper-parameter preset: paper or cpu")
-    p.add_argument("--set", action="append", default=None, metavar="SECTION.FIELD=VALUE",
-                   help="override one config value of every run (repeatable)")
-    p.add_argument("--base", default=None, help="base generalist checkpoint (default: the shipped one)")
-    p.add_argument("--episodes", type=int, default=50, help="evaluation episodes of every reported number")
-    p.add_argument("--workers", type=int, default=2, help="runs at a time, each single-threaded")
-    p.add_argument("--report-only", action="store_true", help="aggregate the finished runs, run nothing")
-    p.add_argument("--merge", action="append", metavar="RESULTS_DIR",
-                   help="with --report-only: another bench's --out folder whose per-run JSON fill the cells that have"
-                        " no finished run folder here (repeatable)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=cmd_bench)
-
-    p = sub.add_parser("eval", help="evaluate a policy: success rate with a 95 %% CI, mean episode length, JSON",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--policy", default=None, help="policy folder, or the run folder of a finished midas pretrain, bc,"
-                   " rl, adapt or filtered-bc (a Stage II run acts as its final evaluation did); default: the shipped"
-                   " generalist")
-    p.add_argument("--task", required=True, help="Meta-World task name")
-    p.add_argument("--episodes", type=int, default=50)
-    p.add_argument("--reset", default="full", help="full, fixed[:V] or near:R[:V]")
-    p.add_argument("--seed", type=int, default=1000,
-                   help="seed of the evaluation resets and flow noise (the protocol's: run seed + 1000, so never the"
-                        " resets demonstrations are collected at)")
-    p.add_argument("--instruction", default=None, help="override the task's instruction (language tests)")
-    p.add_argument("--max-steps", type=int, default=500, help="primitive-step limit of an episode")
-    p.add_argument("--num-envs", type=int, default=10, help="environment copies run in lockstep")
-    p.add_argument("--json", default=None, help="write the results here as JSON")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=cmd_eval)
-
-    p = sub.add_parser("inspect", help="validate a demonstration/rollout dataset and summarise it",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("path", help="dataset folder")
-    p.set_defaults(func=cmd_inspect)
-    return parser
+# -- midas config ------------------------------------------------------------------------------------------------------
+def _as_set_value(value) -> str:
+    """A config value as ``--set`` takes it: a string as written, anything else as compact JSON."""
+    return value if isinstance(value, str) else json.dumps(value, separators=(",", ":"))
 
 
-# the commands that write results: they record the commit, command, times and load they ran with (midas.provenance)
-RECORDS_PROVENANCE = ("bc", "eval", "rl", "adapt", "filtered-bc")
+def cmd_config(args: ConfigArgs) -> int:
+    import textwrap
+
+    from midas.config import PRESETS, describe_type, field_docs, get_preset
+
+    config = _config(args.preset, args.set)
+    if args.json:
+        print(config.to_json())
+        return 0
+    fields = field_docs(config)
+    if args.section is not None:
+        sections = sorted({f.key.split(".")[0] for f in fields})
+        if args.section not in sections:
+            raise MidasError(f"No config section {args.section!r}: expected one of {sections}.")
+        fields = [f for f in fields if f.key.startswith(args.section + ".")]
+    others = {name: {f.key: f.value for f in field_docs(get_preset(name))} for name in PRESETS if name != args.preset}
+    given = f" with {' '.join('--set ' + s for s in args.set)}" if args.set else ""
+    print(f"The {args.preset} preset{given}. --set SECTION.FIELD=VALUE (bc, rl, adapt, filtered-bc, bench) changes one"
+          " value: a string as written, anything else as JSON (true, 0.5, [256,256]).")
+    section = None
+    for f in fields:
+        if f.key.rsplit(".", 1)[0] != section:
+            section = f.key.rsplit(".", 1)[0]
+            node = config
+            for part in section.split("."):
+                node = getattr(node, part)
+            print(f"\n[{section}] {(type(node).__doc__ or '').strip().splitlines()[0]}")
+        notes = [describe_type(f.kind)] + ([f.expected] if f.expected else [])
+        notes += [f"{name}: {_as_set_value(values[f.key])}" for name, values in others.items()
+                  if values.get(f.key, f.value) != f.value]
+        print(f"{f.key}={_as_set_value(f.value)}  ({'; '.join(notes)})")
+        if f.doc:
+            print(textwrap.fill(f.doc, width=118, initial_indent="    ", subsequent_indent="    "))
+    return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    from midas.provenance import capture
+# -- the command line --------------------------------------------------------------------------------------------------
+def parse(argv: list[str]) -> Command:
+    """The command line (the words after ``midas``) as its command's dataclass (``midas.commands``): tyro makes each
+    field a flag and its docstring the flag's help; a mistake prints tyro's message and exits with status 2."""
+    from typing import Annotated, Union
 
-    _quiet_third_party()
-    argv = sys.argv[1:] if argv is None else argv
-    args = build_parser().parse_args(argv)
-    args.provenance = capture(argv) if args.command in RECORDS_PROVENANCE else None  # at the start: its load is true
-    from midas import stop
+    import tyro
 
-    try:
-        with stop.on_signals() if args.command in STOPS_ON_SIGNALS else contextlib.nullcontext():
-            return args.func(args)
-    except stop.Interrupted as error:  # a checkpoint was written at a safe point (midas.stop)
-        print(f"midas {args.command}: {error.describe(_resume_hint(args))}", file=sys.stderr)
-        return error.exit_status
-    except MidasError as error:
-        print(f"midas {args.command}: error: {error}", file=sys.stderr)
-        return 2
-    except stop.Aborted as error:
-        print(f"midas {args.command}: stopped at once ({error.why}); the last checkpoint and every file already"
-              f" written are intact; resume with {_resume_hint(args)}.", file=sys.stderr)
-        return 130
-    except KeyboardInterrupt:
-        print(f"midas {args.command}: interrupted; files already written are intact.", file=sys.stderr)
-        return 130
+    from midas.bench import METHODS
 
+    described = {"bench": f"{BenchArgs.__doc__}; methods: {', '.join(METHODS)}"}
+    choices = Union[tuple(Annotated[cls, tyro.conf.subcommand(name, description=described.get(name))]
+                          for name, cls in COMMANDS.items())]
+    return tyro.cli(choices, prog="midas", args=argv, config=(tyro.conf.FlagCreatePairsOff,),
+                    description="MiDAS: adapt generalist robot policies to new tasks from minimal data.")
+
+
+class Parser:
+    """:func:`parse` under argparse's name for it: ``build_parser().parse_args(argv)`` gives the command's
+    dataclass."""
+
+    def parse_args(self, argv: list[str] | None = None) -> Command:
+        return parse(sys.argv[1:] if argv is None else argv)
+
+
+def build_parser() -> Parser:
+    return Parser()
+
+
+RUNNERS = {"envs": cmd_envs, "demos": cmd_demos, "inspect": cmd_inspect, "pretrain": cmd_pretrain, "bc": cmd_bc,
+           "eval": cmd_eval, "rl": cmd_rl, "adapt": cmd_adapt, "filtered-bc": cmd_filtered_bc, "bench": cmd_bench,
+           "config": cmd_config}
 
 # the long commands: SIGINT and SIGTERM make them checkpoint at their next safe point and exit (midas.stop)
 STOPS_ON_SIGNALS = ("pretrain", "bc", "rl", "adapt", "filtered-bc")
 
 
-def _resume_hint(args: argparse.Namespace) -> str:
+def main(argv: list[str] | None = None) -> int:
+    _quiet_third_party()
+    argv = sys.argv[1:] if argv is None else argv
+    return run(parse(argv), argv)
+
+
+def run(args: Command, argv: list[str]) -> int:
+    """Run a parsed command; ``argv``, its command line after ``midas``, is the command its provenance records.
+
+    ``main`` calls it on the command line it parsed, ``midas.worker`` on a :class:`midas.commands.Call`.
+    """
+    from midas import stop
+    from midas.provenance import capture
+    from midas.runs import check_tensorboard
+
+    _quiet_third_party()
+    if isinstance(args, RecordsProvenance):  # at the start: its load is true
+        args.provenance = capture(argv)
+    try:
+        if getattr(args, "tensorboard", False):
+            check_tensorboard()  # before anything is written
+        with stop.on_signals() if args.name in STOPS_ON_SIGNALS else contextlib.nullcontext():
+            return RUNNERS[args.name](args)
+    except stop.Interrupted as error:  # a checkpoint was written at a safe point (midas.stop)
+        print(f"midas {args.name}: {error.describe(_resume_hint(args))}", file=sys.stderr)
+        return error.exit_status
+    except MidasError as error:
+        print(f"midas {args.name}: error: {error}", file=sys.stderr)
+        return 2
+    except stop.Aborted as error:
+        print(f"midas {args.name}: stopped at once ({error.why}); the last checkpoint and every file already"
+              f" written are intact; resume with {_resume_hint(args)}.", file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:
+        print(f"midas {args.name}: interrupted; files already written are intact.", file=sys.stderr)
+        return 130
+
+
+def _resume_hint(args: Command) -> str:
     """How to continue an interrupted command: --resume for the Stage II commands, the same command for the others."""
     out = getattr(args, "out", None)
-    if args.command in ("rl", "adapt", "filtered-bc") and out is not None:
-        return f"'midas {args.command} --resume {out}'"
-    return f"the same midas {args.command} command (same --out)"
+    if args.name in ("rl", "adapt", "filtered-bc") and out is not None:
+        return f"'midas {args.name} --resume {out}'"
+    return f"the same midas {args.name} command (same --out)"
 
 
 if __name__ == "__main__":

@@ -18,6 +18,6 @@ if [ ! -x .venv/bin/python ]; then
   "$python_bin" -m venv .venv
 fi
 .venv/bin/python -m pip install --quiet --disable-pip-version-check --upgrade pip
-# constraints.txt pins torch (the CPU wheel), mujoco, metaworld and gymnasium so no dependency can replace them.
+# constraints.txt pins torch (the CPU wheel), mujoco, metaworld, gymnasium and tyro so no dependency can replace them.
 # The tensorboard extra too, so that the test suite checks --tensorboard.
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -c constraints.txt -e ".[dev,tensorboard]"

@@ -1,8 +1,11 @@
-"""Optional TensorBoard scalars beside metrics.jsonl (midas.runs): written when asked, cut back with the log.
-Skipped where the tensorboard package (the extra) is not installed."""
+"""Optional TensorBoard scalars beside metrics.jsonl (midas.runs): written when asked, cut back with the log; the
+extra's absence is one sentence. Skipped where the tensorboard package (the extra) is not installed."""
+
+import sys
 
 import pytest
 
+from midas.cli import main
 from midas.runs import MetricsLog, RunLog
 
 
@@ -38,3 +41,11 @@ def test_metrics_log_reopened_with_tensorboard_writes_the_rows_it_holds(tmp_path
     log = MetricsLog(tmp_path / "metrics.jsonl", tensorboard=True, x="step", skip=["seconds"])  # a resume, now on
     log.append({"step": 200, "loss": 1.0, "seconds": 2.0})
     assert scalars(tmp_path / "tensorboard") == {"train/loss": [(100, 2.0), (200, 1.0)]}
+
+
+def test_tensorboard_without_the_extra_is_one_sentence(tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "torch.utils.tensorboard", None)  # as if the tensorboard package were missing
+    assert main(["rl", "--resume", str(tmp_path / "run"), "--tensorboard", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("midas rl: error: --tensorboard needs the tensorboard package") and len(err.splitlines()) == 1
+    assert not (tmp_path / "run").exists()
