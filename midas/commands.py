@@ -44,8 +44,7 @@ class Preset:
 @dataclass(kw_only=True)
 class Overrides:
     set: Annotated[tuple[str, ...], UseAppendAction, arg(metavar="SECTION.FIELD=VALUE")] = ()
-    """override one config value, the value as JSON, e.g. --set stage2.online_env_steps=2000 (`midas config` lists
-    every SECTION.FIELD with its type, value and meaning)"""
+    """override one config value (JSON), e.g. --set stage2.online_env_steps=2000; `midas config` lists them all"""
 
 
 @dataclass(kw_only=True)
@@ -57,8 +56,7 @@ class Reset:
 @dataclass(kw_only=True)
 class TensorBoard:
     tensorboard: bool = False
-    """also write metrics.jsonl's numbers as TensorBoard scalars into tensorboard/ beside it (needs the tensorboard
-    extra: pip install 'midas-rl[tensorboard]'); a resumed run whose folder has tensorboard/ keeps writing them"""
+    """also write metrics.jsonl's numbers as TensorBoard scalars to tensorboard/ beside it (the tensorboard extra)"""
 
 
 @dataclass(kw_only=True)
@@ -80,8 +78,7 @@ class EnvsArgs(Command):
 
     name: ClassVar[str] = "envs"
     split: str | None = None
-    """only the tasks of this split (MT50, ML45-train, ML45-test, ML10-train, ML10-test) or a comma-separated list
-    of tasks"""
+    """only the tasks of this split (MT50, ML45-train, ML45-test, ML10-train, ML10-test) or these tasks (a,b)"""
     json: bool = False
     """print machine-readable JSON"""
 
@@ -179,8 +176,7 @@ class EvalArgs(RecordsProvenance, Quiet, Command):
     reset: str = "full"
     """full, fixed[:V] or near:R[:V]"""
     seed: int = 1000
-    """seed of the evaluation resets and flow noise (the protocol's: run seed + 1000, so never the resets
-    demonstrations are collected at)"""
+    """seed of the resets and flow noise (the protocol's run seed + 1000: never the demonstrations' resets)"""
     instruction: str | None = None
     """override the task's instruction (language tests)"""
     max_steps: int = 500
@@ -222,8 +218,7 @@ class RlArgs(RunInputs, Command):
     base: str | None = None
     """pi_base^K: a midas bc run or policy folder (default: the shipped generalist, i.e. the no-Stage-I ablation)"""
     online_env_steps: Annotated[int | None, arg(metavar="N")] = None
-    """with --resume: continue the run (finished or not) to N online chunks (a finished run's final evaluation is
-    kept as final_eval_<chunks>.json)"""
+    """with --resume: continue the run, finished or not, to N online chunks (keeps final_eval_<chunks>.json)"""
 
 
 @dataclass(kw_only=True)
@@ -272,8 +267,7 @@ class BenchArgs(TensorBoard, Quiet, Overrides, Preset, Reset, Command):
     report_only: bool = False
     """aggregate the finished runs, run nothing"""
     merge: Annotated[tuple[str, ...], UseAppendAction, arg(metavar="RESULTS_DIR")] = ()
-    """with --report-only: another bench's --out folder whose per-run JSON fill the cells that have no finished run
-    folder here (repeatable)"""
+    """with --report-only: another bench's --out, whose per-run JSON fill the cells without a run folder here"""
 
 
 @dataclass(kw_only=True)

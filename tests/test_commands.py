@@ -17,8 +17,8 @@ def test_help_shows_each_flags_docstring_and_default(capsys):
         main(["rl", "--help"])
     out = capsys.readouterr().out
     assert done.value.code == 0 and "usage: midas rl" in out
-    for text in ("--online-env-steps N", "continue the run (finished or not) to N online", "--set SECTION.FIELD=VALUE",
-                 "`midas config` lists", "--preset STR", "(default: cpu)", "--tensorboard"):
+    for text in ("--online-env-steps N", "continue the run, finished or not, to N online chunks", "--set SECTION.FIELD=VALUE",
+                 "`midas config` lists them all", "--preset STR", "(default: cpu)", "--tensorboard"):
         assert text in out, text
 
 
