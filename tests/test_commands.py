@@ -12,7 +12,8 @@ from midas.cli import main, parse
 from midas.commands import Call
 
 
-def test_help_shows_each_flags_docstring_and_default(capsys):
+def test_help_shows_each_flags_docstring_and_default(capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "200")  # tyro wraps its help to the terminal: no wrap inside the texts looked for
     with pytest.raises(SystemExit) as done:
         main(["rl", "--help"])
     out = capsys.readouterr().out
