@@ -32,7 +32,7 @@ class Quiet:
 @dataclass(kw_only=True)
 class Seed:
     seed: int = 0
-    """seed of the run (its demonstrations, training and noise; evaluations use seed + 1000)"""
+    """seed of the run's training (and of the demos it collects); its evaluations use seed + 1000"""
 
 
 @dataclass(kw_only=True)
@@ -68,6 +68,8 @@ class RecordsProvenance:
 
 @dataclass(kw_only=True)
 class Command:
+    """The arguments of one midas command; ``name`` is the command's."""
+
     name: ClassVar[str]
 
 
