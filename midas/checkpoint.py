@@ -7,7 +7,9 @@ interruption leaves the previous state intact.
 Every state folder is sealed (:func:`seal`): its state.json records the SHA-256 of each other file in the folder
 (``files``) and of its own content (``checksum``), and :func:`verify` checks both before anything is loaded, so a weights
 file cut short, damaged or swapped for another one is refused with one sentence instead of loading (or failing deep in
-safetensors or torch). A state written before the seal (no ``checksum``) is read unchecked.
+safetensors or torch). A state without a seal (no ``checksum``: written before midas sealed its checkpoints, or with
+its seal removed) is refused too: nothing it holds can be checked, and the fuzz test found damaged ones that loaded
+silently. No shipped file is such a state (policy folders are not state folders; see ``midas.policies``).
 """
 
 from __future__ import annotations
@@ -110,10 +112,12 @@ def read_state_json(folder: Path, what: str) -> dict[str, Any]:
 
 
 def verify(folder: Path, state: dict[str, Any], what: str) -> None:
-    """Refuse a state folder whose state.json or files differ from what its seal records (none: not checked)."""
-    if "checksum" not in state:
-        return  # written before midas sealed its checkpoints
+    """Refuse a state folder whose state.json or files differ from what its seal records, or that has no seal."""
     folder = Path(folder)
+    if "checksum" not in state:  # unsealed: damage to it could not be told from a good state
+        raise MidasError(f"Training state {str(folder)!r} has no seal (no checksum in its {STATE_FILE}: written before"
+                         f" midas sealed its checkpoints, or edited): expected a sealed checkpoint of {what}; start the"
+                         " run again with a new --out.")
     files = state.get("files")
     if state["checksum"] != _content_sha256(state) or not isinstance(files, dict):
         raise MidasError(f"Training state {str(folder / STATE_FILE)!r} does not match its own checksum: expected the"

@@ -4,7 +4,8 @@ Each loader gets ``CASES`` corrupted inputs (``MIDAS_FUZZ_CASES`` raises it): on
 random, has bytes flipped, zeroed or appended, is cut short, removed or swapped for another file of the fixture, or (a
 JSON file) has one value replaced by one of another type. A case passes when the loader either loads or raises a
 MidasError whose message is one line. The loaders: ``read_episodes`` (a one-episode dataset), a Stage II checkpoint
-(``Stage2Run._load``, sealed and, as written before the seal, unsealed) and ``load_policy`` on the three policy types.
+(``Stage2Run._load``: sealed; unsealed, as written before the seal; and sealed anew after each corruption) and
+``load_policy`` on the three policy types.
 """
 
 import json
@@ -136,19 +137,45 @@ def stage2_run(tiny_base, door_unlock_demo, tmp_path_factory):
     return run
 
 
-@pytest.mark.parametrize("sealed", [True, False])
-def test_a_corrupted_stage2_checkpoint_is_refused_in_one_sentence(sealed, stage2_run, tmp_path):
-    run, state = stage2_run, stage2_run.run_dir / "state"
-    if not sealed:  # as written before midas sealed its checkpoints: the loader's own checks alone
-        meta = json.loads((state / "state.json").read_text())
-        (state / "state.json").write_text(json.dumps({k: v for k, v in meta.items() if k not in ("files", "checksum")}))
+def _without_seal(meta: dict) -> dict:
+    return {k: v for k, v in meta.items() if k not in ("files", "checksum")}
+
+
+def _reseal(state: Path) -> None:
+    """Seal a state folder anew over whatever it holds now (a state.json that is no JSON object is left as it is)."""
+    from midas.checkpoint import seal
+
     try:
-        run._load()  # the fixture itself loads
-        outcomes = fuzz(state, run._load, CASES // 2, seed=2 + sealed)
+        meta = json.loads((state / "state.json").read_bytes())
+    except (OSError, ValueError):
+        return
+    if isinstance(meta, dict):
+        (state / "state.json").write_text(json.dumps(seal(state, _without_seal(meta))))
+
+
+@pytest.mark.parametrize("seal", ["sealed", "unsealed", "resealed"])
+def test_a_corrupted_stage2_checkpoint_is_refused_in_one_sentence(seal, stage2_run, tmp_path):
+    """sealed: as midas writes them; unsealed: as written before the seal, refused whole (damage to it cannot be
+    seen); resealed: each corruption sealed anew before the load, so that the loader's own checks behind the seal
+    (tensors, optimiser states, counters, replay) meet it, as they would a state written by a faulty midas."""
+    run, state = stage2_run, stage2_run.run_dir / "state"
+    if seal == "unsealed":
+        meta = json.loads((state / "state.json").read_text())
+        (state / "state.json").write_text(json.dumps(_without_seal(meta)))
+    load = run._load if seal != "resealed" else lambda: (_reseal(state), run._load())
+    try:
+        if seal == "unsealed":
+            with pytest.raises(MidasError, match="has no seal"):  # the fixture itself, intact
+                run._load()
+        else:
+            run._load()
+        outcomes = fuzz(state, load, CASES // 2, seed={"sealed": 3, "unsealed": 2, "resealed": 4}[seal])
     finally:
         run._save()
-    if sealed:
+    if seal == "sealed":
         assert outcomes["loaded"] < CASES // 20  # almost every corruption is refused, at the seal
+    elif seal == "unsealed":
+        assert outcomes["loaded"] == 0  # damaged unsealed states used to load silently (210 of 500)
     run._load()
 
 

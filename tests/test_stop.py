@@ -260,12 +260,32 @@ def test_a_damaged_checkpoint_is_refused_in_one_sentence(fault, message, finishe
     refused(["rl", "--resume", str(run), "--quiet"], capsys, tmp_path, message)
 
 
-def test_a_checkpoint_from_before_the_seal_still_resumes(finished_rl, tmp_path, capsys):
+def unseal(state_folder):
+    """Take the seal off a state folder's state.json, as midas wrote them before it sealed its checkpoints."""
+    path = state_folder / "state.json"
+    path.write_text(json.dumps({k: v for k, v in json.loads(path.read_text()).items() if k not in ("files", "checksum")}))
+
+
+def test_a_checkpoint_without_a_seal_is_refused(finished_rl, tmp_path, capsys):
+    """An unsealed state cannot be told from a damaged one (the fuzz test found damaged ones that loaded): refused."""
+    from tests.test_inputs import refused
+
     run = tmp_path / "rl"
     shutil.copytree(finished_rl, run)
-    path = run / "state/state.json"
-    path.write_text(json.dumps({k: v for k, v in json.loads(path.read_text()).items() if k not in ("files", "checksum")}))
-    assert main(["rl", "--resume", str(run), "--online-env-steps", "15", "--quiet"]) == 0
+    unseal(run / "state")
+    refused(["rl", "--resume", str(run), "--quiet"], capsys, tmp_path,
+            f"Training state {str(run / 'state')!r} has no seal (no checksum in its state.json: written before midas"
+            " sealed its checkpoints, or edited): expected a sealed checkpoint of midas rl; start the run again with a"
+            " new --out.")
+
+
+def test_a_flow_trainer_state_without_a_seal_is_refused(tiny_base, door_unlock_demo, tmp_path):
+    short = dataclasses.replace(STAGE1, train=dataclasses.replace(STAGE1.train, steps=4))
+    train_stage1(tiny_base, [door_unlock_demo], short, tmp_path / "bc", seed=SEED, quiet=True)
+    unseal(tmp_path / "bc/train/state")
+    with pytest.raises(MidasError, match=r"has no seal \(no checksum in its state.json: .*\): expected a sealed"
+                                         r" checkpoint of midas's flow-matching trainer; start the run again"):
+        train_stage1(tiny_base, [door_unlock_demo], STAGE1, tmp_path / "bc", seed=SEED, quiet=True)
 
 
 def test_a_kill_between_the_two_renames_of_a_checkpoint_loses_nothing(finished_rl, tmp_path, capsys):
