@@ -187,6 +187,83 @@ def test_midas_adapt_interrupted_in_stage2_names_its_checkpoint(tiny_base, tmp_p
     assert main(["adapt", "--resume", str(out), "--quiet"]) == 0 and (out / "summary.json").exists()
 
 
+TINY_FILTERED_BC = ["filtered_bc.rounds=2", "filtered_bc.rollouts_per_round=2", "filtered_bc.steps_per_round=4",
+                    "filtered_bc.batch_size=4", "filtered_bc.eval_every_rounds=1", "stage1.train.checkpoint_every=100",
+                    "env.max_episode_steps=50", "stage2.curve_eval_episodes=2", "stage2.eval_episodes=2"]
+
+
+def same_files(a: Path, b: Path, names) -> None:
+    for name in names:
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
+
+
+@pytest.mark.parametrize("where", ["training", "rollouts"])
+def test_midas_filtered_bc_interrupted_resumes_to_the_uninterrupted_result(where, door_unlock_demos, tiny_stage1,
+                                                                          tmp_path, capsys, monkeypatch):
+    """SIGTERM in round 1's Stage I steps (a checkpoint there) or in its rollouts (nothing to save: the round is
+    redone); --resume ends where an uninterrupted run ends."""
+    from midas.algos import filtered_bc
+
+    def argv(out):
+        return ["filtered-bc", "--task", "door-unlock", "--demos", str(door_unlock_demos), "--base", str(tiny_stage1),
+                "--reset", "fixed", "--seed", "1", "--out", str(out), "--quiet",
+                *[a for s in TINY_FILTERED_BC for a in ("--set", s)]]
+
+    full, out = tmp_path / "full", tmp_path / "split"
+    assert main(argv(full)) == 0
+    if where == "training":  # round 0 makes losses 1-4: the 6th is step 2 of round 1, saved when it ends
+        signal_on(GeneralistPolicy, "loss", lambda n: n == 6, monkeypatch=monkeypatch)
+        stopped_at = f"checkpoint at {str(out / 'round-1/state')!r}"
+    else:  # evaluations: the initial curve one, round 0's rollouts and curve one, then round 1's rollouts
+        signal_on(filtered_bc, "evaluate", lambda n: n == 4, monkeypatch=monkeypatch)
+        stopped_at = "the files already written are intact"
+    capsys.readouterr()
+    assert main(argv(out)) == 143
+    assert capsys.readouterr().err == (f"midas filtered-bc: interrupted by SIGTERM; {stopped_at}; resume with"
+                                       f" 'midas filtered-bc --resume {out}'.\n")
+    assert json.loads((out / "state.json").read_text())["round"] == 1 and not (out / "final_eval.json").exists()
+    monkeypatch.undo()
+    assert main(["filtered-bc", "--resume", str(out), "--quiet"]) == 0
+    same_files(out, full, ["policy/adapter.safetensors"])
+    state = lambda run: {k: v for k, v in json.loads((run / "state.json").read_text()).items()  # noqa: E731
+                         if k != "wall_seconds"}
+    assert state(out) == state(full) and rows(out) == rows(full)
+    finals = [json.loads((run / "final_eval.json").read_text()) for run in (out, full)]
+    assert [(f["successes"], f["lengths"]) for f in finals] == [(finals[1]["successes"], finals[1]["lengths"])] * 2
+
+
+TINY_PRETRAIN = ["--tasks", "door-unlock", "--demos-per-task", "1", "--steps", "6", "--batch-size", "4",
+                 "--eval-episodes", "1", "--quiet"]
+
+
+@pytest.mark.parametrize("where", ["training", "evaluation"])
+def test_midas_pretrain_interrupted_resumes_by_the_same_command(where, tmp_path, capsys, monkeypatch):
+    """SIGTERM in the flow-matching steps (a checkpoint) or the per-task evaluation (nothing to save: it is made
+    again); the same command again ends with the weights, loss log and evaluation of an uninterrupted run."""
+    from midas.policies.generalist import pretrain
+
+    full, out = tmp_path / "full", tmp_path / "split"
+    assert main(["pretrain", "--out", str(full), *TINY_PRETRAIN]) == 0
+    if where == "training":
+        signal_on(GeneralistPolicy, "loss", lambda n: n == 3, monkeypatch=monkeypatch)
+        stopped_at = f"checkpoint at {str(out / 'train/state')!r}"
+    else:
+        signal_on(pretrain, "evaluate", lambda n: n == 1, monkeypatch=monkeypatch)
+        stopped_at = "the files already written are intact"
+    capsys.readouterr()
+    argv = ["pretrain", "--out", str(out), *TINY_PRETRAIN]
+    assert main(argv) == 143
+    assert capsys.readouterr().err == (f"midas pretrain: interrupted by SIGTERM; {stopped_at}; resume with the same"
+                                       " midas pretrain command (same --out).\n")
+    assert not (out / "eval/door-unlock.json").exists() and not (out / "report.json").exists()
+    monkeypatch.undo()
+    assert main(argv) == 0
+    same_files(out, full, ["policy/model.safetensors", "policy/config.json"])
+    assert rows(out / "train", drop=("seconds",)) == rows(full / "train", drop=("seconds",))
+    evals = [json.loads((run / "eval/door-unlock.json").read_text()) for run in (out, full)]
+    assert (evals[0]["successes"], evals[0]["lengths"]) == (evals[1]["successes"], evals[1]["lengths"])
+
+
 def test_a_real_sigterm_stops_midas_rl_within_seconds(door_unlock_demos, tiny_base, tmp_path):
     out = tmp_path / "rl"
     sets = stage2_sets(online_env_steps=500)
