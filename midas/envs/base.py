@@ -31,6 +31,9 @@ class EnvSpec:
     """C: primitive actions per step (``EnvConfig.chunk_size``)."""
     proprio: tuple[int, int]
     """[start, stop) of the robot's proprioceptive part of the state (Meta-World: hand position and gripper)."""
+    parts: tuple[tuple[str, int, int], ...] = ()
+    """The state's layout as named [start, stop) ranges, the same for every task of the family (a family's module
+    documents what each holds); empty where a family does not name them."""
 
     @property
     def chunk_shape(self) -> tuple[int, int]:
@@ -70,6 +73,31 @@ class ChunkedEnv(Protocol):
         ...
 
     def close(self) -> None: ...
+
+
+def execute_chunk(env: Any, actions: np.ndarray) -> tuple[float, bool, bool, dict[str, Any]]:
+    """Run the validated ``actions [C, A]`` open-loop through ``env.step_primitive`` (``-> (state, success)``),
+    stopping at the first success or at ``env.config.max_episode_steps``: ``(reward, terminated, truncated, info)``
+    of the chunked MDP, ``info`` as :meth:`ChunkedEnv.step_chunk` describes it (its last state is the observation's)."""
+    states, successes = [], []
+    success = False
+    for action in actions:
+        state, success = env.step_primitive(action)
+        states.append(state)
+        successes.append(success)
+        if success or env.steps >= env.config.max_episode_steps:
+            break
+    steps = len(states)
+    truncated = not success and env.steps >= env.config.max_episode_steps
+    info = {
+        "success": success,
+        "steps": steps,
+        "discount": env.config.gamma**steps,
+        "step_states": np.asarray(states, dtype=np.float32),
+        "step_actions": actions[:steps].astype(np.float32),
+        "step_success": np.asarray(successes, dtype=bool),
+    }
+    return (0.0 if success else -1.0), success, truncated, info
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 
 from midas.config import EnvConfig
-from midas.envs.base import EnvFamily, EnvSpec
+from midas.envs.base import EnvFamily, EnvSpec, execute_chunk
 from midas.envs.resets import ResetDistribution, parse_reset, task_variation
 from midas.envs.tasks import TaskSpec, get_task
 from midas.errors import MidasError
@@ -24,6 +24,9 @@ STATE_DIM = 39
 ACTION_DIM = 4
 # The robot's proprioceptive part of the 39-d observation: hand position (x, y, z) and gripper opening.
 PROPRIO_STATE = slice(0, 4)
+# The 39-d observation (Meta-World's layout): each object is position + quaternion; the previous frame repeats 0-18.
+STATE_PARTS = (("hand", 0, 3), ("gripper", 3, 4), ("object_1", 4, 11), ("object_2", 11, 18),
+               ("previous_frame", 18, 36), ("goal", 36, 39))
 MAX_RESET_DRAWS = 200
 # Settling check after a reset: simulate this many physics steps and require the objects to move as in the task's
 # canonical scene, within the tolerance. Measured over 20 full resets of each of the 50 tasks: valid scenes drift
@@ -230,28 +233,9 @@ class ChunkedMetaWorldEnv:
         if self._done:
             raise MidasError("step_chunk() called on a finished or never-started episode: expected reset() first.")
         actions = self.check_chunk(chunk)
-        states, successes = [], []
-        success = False
-        for action in actions:
-            state, success = self.step_primitive(action)
-            states.append(state)
-            successes.append(success)
-            if success or self._steps >= self.config.max_episode_steps:
-                break
-        steps = len(states)
-        terminated = success
-        truncated = not success and self._steps >= self.config.max_episode_steps
+        reward, terminated, truncated, info = execute_chunk(self, actions)
         self._done = terminated or truncated
-        info = {
-            "success": success,
-            "steps": steps,
-            "discount": self.config.gamma**steps,
-            "step_states": np.asarray(states, dtype=np.float32),
-            "step_actions": actions[:steps].astype(np.float32),
-            "step_success": np.asarray(successes, dtype=bool),
-        }
-        reward = 0.0 if success else -1.0
-        return self._obs(states[-1]), reward, terminated, truncated, info
+        return self._obs(info["step_states"][-1]), reward, terminated, truncated, info
 
     def close(self) -> None:
         self.raw.close()
@@ -259,7 +243,8 @@ class ChunkedMetaWorldEnv:
 
 def metaworld_spec(config: EnvConfig) -> EnvSpec:
     """Meta-World's shapes: the 39-d goal-observable state, 4-d actions (hand xyz, gripper), chunks of C."""
-    return EnvSpec("metaworld", STATE_DIM, ACTION_DIM, config.chunk_size, (PROPRIO_STATE.start, PROPRIO_STATE.stop))
+    return EnvSpec("metaworld", STATE_DIM, ACTION_DIM, config.chunk_size, (PROPRIO_STATE.start, PROPRIO_STATE.stop),
+                   parts=STATE_PARTS)
 
 
 METAWORLD = EnvFamily("metaworld", make=ChunkedMetaWorldEnv, spec=metaworld_spec, get_task=get_task,
