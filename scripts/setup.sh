@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Set up midas on a fresh machine: a virtual environment in .venv with midas and its pinned dependencies.
+# Set up midas on a fresh machine: a virtual environment in .venv (or $VENV) with midas and its pinned dependencies.
 # Idempotent: a second run only checks that everything is installed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -14,9 +14,10 @@ fi
 if [ -z "$python_bin" ]; then
   echo "setup: Python 3.11 not found: install it or set PYTHON=/path/to/python3.11" >&2; exit 1
 fi
-if [ ! -x .venv/bin/python ]; then
-  "$python_bin" -m venv .venv
+venv=${VENV:-.venv}
+if [ ! -x "$venv/bin/python" ]; then
+  "$python_bin" -m venv "$venv"
 fi
-.venv/bin/python -m pip install --quiet --disable-pip-version-check --upgrade pip
+"$venv/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade pip
 # constraints.txt pins torch (the CPU wheel), mujoco, metaworld and gymnasium so no dependency can replace them.
-.venv/bin/python -m pip install --quiet --disable-pip-version-check -c constraints.txt -e ".[dev]"
+"$venv/bin/python" -m pip install --quiet --disable-pip-version-check -c constraints.txt -e ".[dev]"
