@@ -83,9 +83,9 @@ def test_metaworld_is_the_default_family_and_its_envs_keep_the_protocol():
 
 
 def test_an_unknown_family_is_one_sentence():
-    with pytest.raises(MidasError, match=r"^env.family is 'libero': expected one of \['metaworld'\] \(the registered"
-                                         r" environment families\)\.$"):
-        get_family(EnvConfig(family="libero"))
+    with pytest.raises(MidasError, match=r"^env.family is 'robocasa': expected one of \['libero', 'metaworld'\] \(the"
+                                         r" registered environment families\)\.$"):
+        get_family(EnvConfig(family="robocasa"))
 
 
 def test_a_registered_family_runs_through_the_evaluation(line_family):

@@ -14,10 +14,11 @@ import numpy as np
 
 from midas.config import EnvConfig
 from midas.envs.base import ChunkedEnv, EnvFamily, EnvSpec
+from midas.envs.libero_env import LIBERO
 from midas.envs.metaworld_env import METAWORLD
 from midas.errors import MidasError
 
-FAMILIES: dict[str, EnvFamily] = {METAWORLD.name: METAWORLD}
+FAMILIES: dict[str, EnvFamily] = {METAWORLD.name: METAWORLD, LIBERO.name: LIBERO}
 """Family name -> its :class:`EnvFamily`."""
 
 

@@ -1,0 +1,115 @@
+"""The LIBERO-Long (``libero_10``) tasks and their reset distributions; importable without the libero extra.
+
+midas names a task ``libero-10-<i>``, with ``i`` LIBERO's task id in the suite's default order (0-9); LIBERO's own
+name (the BDDL file's stem) is accepted too. The instruction is the BDDL file's ``:language`` (the environment reads
+it from the file; tests/test_libero_env.py checks this table against it).
+
+A LIBERO episode starts from one of the task's 50 canonical initial states (LIBERO's ``.pruned_init`` files, the
+states its benchmark evaluates on). Reset specs: ``full`` (the default: an init state drawn by the env's seed),
+``fixed[:I]`` (always init state I, default 0).
+"""
+
+from __future__ import annotations
+
+import difflib
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from midas.errors import MidasError
+
+SUITE = "libero_10"
+NUM_INIT_STATES = 50
+
+# LIBERO's task name and the BDDL :language of each libero_10 task, in LIBERO's order (task order index 0).
+_LIBERO_10 = (
+    ("LIVING_ROOM_SCENE2_put_both_the_alphabet_soup_and_the_tomato_sauce_in_the_basket",
+     "put both the alphabet soup and the tomato sauce in the basket"),
+    ("LIVING_ROOM_SCENE2_put_both_the_cream_cheese_box_and_the_butter_in_the_basket",
+     "put both the cream cheese box and the butter in the basket"),
+    ("KITCHEN_SCENE3_turn_on_the_stove_and_put_the_moka_pot_on_it", "turn on the stove and put the moka pot on it"),
+    ("KITCHEN_SCENE4_put_the_black_bowl_in_the_bottom_drawer_of_the_cabinet_and_close_it",
+     "put the black bowl in the bottom drawer of the cabinet and close it"),
+    ("LIVING_ROOM_SCENE5_put_the_white_mug_on_the_left_plate_and_put_the_yellow_and_white_mug_on_the_right_plate",
+     "put the white mug on the left plate and put the yellow and white mug on the right plate"),
+    ("STUDY_SCENE1_pick_up_the_book_and_place_it_in_the_back_compartment_of_the_caddy",
+     "pick up the book and place it in the back compartment of the caddy"),
+    ("LIVING_ROOM_SCENE6_put_the_white_mug_on_the_plate_and_put_the_chocolate_pudding_to_the_right_of_the_plate",
+     "put the white mug on the plate and put the chocolate pudding to the right of the plate"),
+    ("LIVING_ROOM_SCENE1_put_both_the_alphabet_soup_and_the_cream_cheese_box_in_the_basket",
+     "put both the alphabet soup and the cream cheese box in the basket"),
+    ("KITCHEN_SCENE8_put_both_moka_pots_on_the_stove", "put both moka pots on the stove"),
+    ("KITCHEN_SCENE6_put_the_yellow_and_white_mug_in_the_microwave_and_close_it",
+     "put the yellow and white mug in the microwave and close it"),
+)
+
+
+@dataclass(frozen=True)
+class LiberoTask:
+    """A LIBERO task: midas's name, LIBERO's name and where its files are."""
+
+    name: str
+    instruction: str
+    libero_name: str
+    suite: str
+    index: int
+    """LIBERO's task id within ``suite``."""
+    paraphrases: tuple[str, ...] = ()
+
+    @property
+    def bddl_file(self) -> str:
+        """Relative to LIBERO's ``bddl_files`` folder."""
+        return f"{self.suite}/{self.libero_name}.bddl"
+
+    @property
+    def init_states_file(self) -> str:
+        """Relative to LIBERO's ``init_files`` folder: the 50 canonical initial states."""
+        return f"{self.suite}/{self.libero_name}.pruned_init"
+
+
+TASKS: dict[str, LiberoTask] = {
+    f"libero-10-{i}": LiberoTask(f"libero-10-{i}", language, libero_name, SUITE, i)
+    for i, (libero_name, language) in enumerate(_LIBERO_10)
+}
+LIBERO_10 = tuple(TASKS)
+_BY_LIBERO_NAME = {task.libero_name.lower(): task for task in TASKS.values()}
+
+
+def get_task(name: str) -> LiberoTask:
+    """The LIBERO task called ``name`` (``libero-10-3`` or LIBERO's name), or say which names exist."""
+    key = name.strip()
+    task = TASKS.get(key.lower()) or _BY_LIBERO_NAME.get(key.lower().removesuffix(".bddl"))
+    if task is not None:
+        return task
+    close = difflib.get_close_matches(key, list(TASKS) + [t.libero_name for t in TASKS.values()], n=2, cutoff=0.6)
+    hint = f" (did you mean {' or '.join(repr(c) for c in close)}?)" if close else ""
+    raise MidasError(f"Unknown LIBERO task {name!r}: expected libero-10-0 to libero-10-9 (LIBERO-Long, LIBERO's task"
+                     f" order) or a LIBERO-Long task's LIBERO name{hint}.")
+
+
+@dataclass(frozen=True)
+class InitStateReset:
+    """Episodes start from the task's canonical init states: drawn uniformly by the env's seed, or always ``index``."""
+
+    index: int | None = None
+
+    def sample_index(self, rng: np.random.Generator) -> int:
+        return int(rng.integers(NUM_INIT_STATES)) if self.index is None else self.index
+
+    def describe(self) -> dict[str, Any]:
+        return {"kind": "full"} if self.index is None else {"kind": "fixed", "init_state": self.index}
+
+
+def parse_reset(spec: str, task: str | None = None) -> InitStateReset:
+    """``full`` (a canonical init state drawn by the seed) or ``fixed[:I]`` (init state I, 0-49) for a LIBERO task."""
+    kind, _, arg = spec.strip().partition(":")
+    if kind == "full" and not arg:
+        return InitStateReset()
+    if kind == "fixed":
+        if not arg:
+            return InitStateReset(0)
+        if arg.isdigit() and int(arg) < NUM_INIT_STATES:
+            return InitStateReset(int(arg))
+    raise MidasError(f"Reset {spec!r} is not a LIBERO reset: expected 'full' (one of the {NUM_INIT_STATES} canonical"
+                     f" init states, drawn by the seed) or 'fixed:I' with I from 0 to {NUM_INIT_STATES - 1}.")
