@@ -239,9 +239,24 @@ TINY_PRETRAIN = ["--tasks", "door-unlock", "--demos-per-task", "1", "--steps", "
 @pytest.mark.parametrize("where", ["training", "evaluation"])
 def test_midas_pretrain_interrupted_resumes_by_the_same_command(where, tmp_path, capsys, monkeypatch):
     """SIGTERM in the flow-matching steps (a checkpoint) or the per-task evaluation (nothing to save: it is made
-    again); the same command again ends with the weights, loss log and evaluation of an uninterrupted run."""
+    again); the same command again ends with the weights, loss log and evaluation of an uninterrupted run.
+
+    One torch thread: with two, the instruction embeddings that the checkpoint ships differ in their last bits
+    between a process that has already run the language model and one that has not (measured on this machine), which
+    is float scheduling, not resume."""
+    import torch
+
     from midas.policies.generalist import pretrain
 
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        _pretrain_stop_and_resume(where, tmp_path, capsys, monkeypatch, pretrain)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _pretrain_stop_and_resume(where, tmp_path, capsys, monkeypatch, pretrain) -> None:
     full, out = tmp_path / "full", tmp_path / "split"
     assert main(["pretrain", "--out", str(full), *TINY_PRETRAIN]) == 0
     if where == "training":
