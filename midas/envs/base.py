@@ -16,6 +16,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from midas.config import EnvConfig
+from midas.errors import MidasError
 
 
 @dataclass(frozen=True)
@@ -73,6 +74,16 @@ class ChunkedEnv(Protocol):
         ...
 
     def close(self) -> None: ...
+
+
+def check_chunk(chunk: Any, chunk_shape: tuple[int, int]) -> np.ndarray:
+    """Validate an action chunk: shape ``chunk_shape`` (C, A), finite values; values outside [-1, 1] are clipped."""
+    array = np.asarray(chunk, dtype=np.float64)
+    if array.shape != chunk_shape:
+        raise MidasError(f"Action chunk has shape {tuple(array.shape)}: expected {chunk_shape} (C, action dim).")
+    if not np.all(np.isfinite(array)):
+        raise MidasError("Action chunk contains NaN or infinite values: expected finite actions in [-1, 1].")
+    return np.clip(array, -1.0, 1.0)
 
 
 def execute_chunk(env: Any, actions: np.ndarray) -> tuple[float, bool, bool, dict[str, Any]]:

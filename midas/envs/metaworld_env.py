@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 
 from midas.config import EnvConfig
-from midas.envs.base import EnvFamily, EnvSpec, execute_chunk
+from midas.envs.base import EnvFamily, EnvSpec, check_chunk, execute_chunk
 from midas.envs.resets import ResetDistribution, parse_reset, task_variation
 from midas.envs.tasks import TaskSpec, get_task
 from midas.errors import MidasError
@@ -211,12 +211,7 @@ class ChunkedMetaWorldEnv:
 
     def check_chunk(self, chunk: Any) -> np.ndarray:
         """Validate an action chunk: shape ``(C, 4)``, finite values. Values outside [-1, 1] are clipped, as Meta-World does."""
-        array = np.asarray(chunk, dtype=np.float64)
-        if array.shape != self.chunk_shape:
-            raise MidasError(f"Action chunk has shape {tuple(array.shape)}: expected {self.chunk_shape} (C, action dim).")
-        if not np.all(np.isfinite(array)):
-            raise MidasError("Action chunk contains NaN or infinite values: expected finite actions in [-1, 1].")
-        return np.clip(array, -1.0, 1.0)
+        return check_chunk(chunk, self.chunk_shape)
 
     def step_primitive(self, action: np.ndarray) -> tuple[np.ndarray, bool]:
         """One primitive Meta-World step (no validation: the hot path of ``step_chunk`` and of scripted experts)."""
