@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from midas.config import EnvConfig
-from midas.envs.base import EnvFamily, EnvSpec, execute_chunk
+from midas.envs.base import EnvFamily, EnvSpec, check_chunk, execute_chunk
 from midas.envs.libero_setup import INSTALL_HINT, prepare_libero
 from midas.envs.libero_tasks import InitStateReset, LiberoTask, get_task, parse_reset
 from midas.errors import MidasError, reason
@@ -195,7 +195,8 @@ class ChunkedLiberoEnv:
         slots = out[PROPRIO_DIM:PROPRIO_DIM + OBJECT_SLOTS * SLOT_DIM].reshape(OBJECT_SLOTS, SLOT_DIM)
         slots[:n, :3] = d.xpos[self._body_ids]
         slots[:n, 3:] = _rot6d(d.xmat[self._body_ids])
-        out[STATE_DIM - ARTICULATION_DIM:STATE_DIM - ARTICULATION_DIM + len(self._joint_qpos)] = d.qpos[self._joint_qpos]
+        start = STATE_DIM - ARTICULATION_DIM
+        out[start:start + len(self._joint_qpos)] = d.qpos[self._joint_qpos]
         return out.astype(np.float32)
 
     def _obs(self, state: np.ndarray) -> dict[str, Any]:
@@ -235,12 +236,7 @@ class ChunkedLiberoEnv:
     # -- step -------------------------------------------------------------------------------------------------------
     def check_chunk(self, chunk: Any) -> np.ndarray:
         """Validate an action chunk: shape ``(C, 7)``, finite values; values outside [-1, 1] are clipped."""
-        array = np.asarray(chunk, dtype=np.float64)
-        if array.shape != self.chunk_shape:
-            raise MidasError(f"Action chunk has shape {tuple(array.shape)}: expected {self.chunk_shape} (C, action dim).")
-        if not np.all(np.isfinite(array)):
-            raise MidasError("Action chunk contains NaN or infinite values: expected finite actions in [-1, 1].")
-        return np.clip(array, -1.0, 1.0)
+        return check_chunk(chunk, self.chunk_shape)
 
     def step_primitive(self, action: np.ndarray) -> tuple[np.ndarray, bool]:
         """One LIBERO step (a 20 Hz control step) and whether the task's goal holds after it."""

@@ -69,7 +69,7 @@ def link_assets() -> Path:
 
 
 def config_paths(root: Path) -> dict[str, str]:
-    """The entries of LIBERO's config.yaml for the package at ``root`` (its own defaults; datasets beside the config)."""
+    """The entries of LIBERO's config.yaml for the package at ``root`` (its defaults; datasets beside the config)."""
     return {"benchmark_root": str(root), "bddl_files": str(root / "bddl_files"),
             "init_states": str(root / "init_files"), "datasets": str(config_dir() / "datasets"),
             "assets": str(root / "assets")}
