@@ -24,7 +24,7 @@ def one_sentence(message: str) -> bool:
     return message.count(". ") == 0 and message.endswith(".") and "\n" not in message
 
 
-# -- without the extra --------------------------------------------------------------------------------------------------
+# -- without the extra -------------------------------------------------------------------------------------------------
 def test_task_names_and_unknown_names():
     assert len(LIBERO_10) == 10 and get_task("libero-10-8").instruction == "put both moka pots on the stove"
     assert get_task("KITCHEN_SCENE8_put_both_moka_pots_on_the_stove").name == "libero-10-8"
@@ -61,7 +61,7 @@ def test_missing_extra_is_one_sentence(monkeypatch):
     assert "install it with `bash scripts/setup_libero.sh`" in str(error.value) and one_sentence(str(error.value))
 
 
-# -- with the extra -----------------------------------------------------------------------------------------------------
+# -- with the extra ----------------------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def env():
     from midas.envs.libero_env import ChunkedLiberoEnv
@@ -141,3 +141,33 @@ def test_seeded_resets_are_reproducible(env):
         assert env.reset(seed=3)[1]["init_state"] == 7 == env.reset(seed=4)[1]["init_state"]
     finally:
         env.reset_distribution = full
+
+
+@needs_libero
+def test_a_scripted_demonstration_in_the_episode_format(tmp_path):
+    """One scripted LIBERO demonstration collected as `midas demos` collects them, written and read back."""
+    from midas.data.episodes import read_episodes, write_episodes
+    from midas.envs.experts import collect_demonstrations
+
+    env = get_family("libero").make("libero-10-5", "fixed:0", EnvConfig(family="libero"), seed=0)
+    result = collect_demonstrations(env, 1, seed=0, max_attempts=2)
+    env.close()
+    (episode,) = result.episodes
+    assert episode.success and episode.task == "libero-10-5" and episode.successes[-1]
+    assert episode.states.shape == (episode.length + 1, 114) and episode.actions.shape == (episode.length, 7)
+    write_episodes(tmp_path / "demos", result.episodes)
+    (back,) = read_episodes(tmp_path / "demos")
+    np.testing.assert_array_equal(back.actions, episode.actions)
+    assert back.instruction == get_task("libero-10-5").instruction
+
+
+def test_tasks_without_a_script_are_refused_in_one_sentence():
+    from types import SimpleNamespace
+
+    from midas.envs.libero_experts import SCRIPTS, LiberoScriptedExpert
+
+    missing = [t for t in LIBERO_10 if t not in SCRIPTS]
+    for task in missing:
+        with pytest.raises(MidasError) as error:
+            LiberoScriptedExpert(SimpleNamespace(task=get_task(task), instruction=get_task(task).instruction))
+        assert one_sentence(str(error.value)) and "No scripted demonstrator" in str(error.value)

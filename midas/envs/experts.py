@@ -1,4 +1,5 @@
-"""Scripted demonstrations: Meta-World's hand-written expert policies run through the chunked environment."""
+"""Scripted demonstrations: Meta-World's hand-written expert policies, or LIBERO-Long's scripts
+(``midas.envs.libero_experts``), run through the chunked environment."""
 
 from __future__ import annotations
 
@@ -11,6 +12,15 @@ from midas import stop
 from midas.data.episodes import Episode
 from midas.envs.metaworld_env import ChunkedMetaWorldEnv
 from midas.errors import MidasError
+
+
+def make_expert(env):
+    """The scripted demonstrator of ``env``'s task: Meta-World's policy, or a LIBERO-Long script."""
+    if env.spec.family == "libero":
+        from midas.envs.libero_experts import LiberoScriptedExpert
+
+        return LiberoScriptedExpert(env)
+    return ScriptedExpert(env.task.name)
 
 
 class ScriptedExpert:
@@ -37,6 +47,8 @@ def run_expert_episode(env: ChunkedMetaWorldEnv, expert: ScriptedExpert, seed: i
     from the stored per-step data (``midas.data.replay.episode_to_chunks``).
     """
     obs, info = env.reset(seed=seed)
+    if hasattr(expert, "start"):  # a stateful script (LIBERO) starts over on the new scene
+        expert.start()
     states, actions, successes = [obs["state"]], [], []
     state = obs["state"]
     while env.steps < env.config.max_episode_steps:
@@ -70,7 +82,7 @@ class CollectionResult:
 
 def iter_expert_episodes(env: ChunkedMetaWorldEnv, seed: int, max_attempts: int) -> Iterator[Episode]:
     """Expert episodes with per-attempt seeds, successful or not."""
-    expert = ScriptedExpert(env.task.name)
+    expert = make_expert(env)
     for attempt in range(max_attempts):
         yield run_expert_episode(env, expert, episode_seed(seed, attempt))
 

@@ -1,0 +1,121 @@
+"""Success of the LIBERO-Long scripted demonstrators on each task's 50 canonical init states.
+
+Run (with the libero extra):  python benchmarks/libero_demos.py --out results/libero
+Each episode resets to init state i (fixtures placed with seed i) and runs the task's script closed-loop through the
+chunked env's primitive steps, 500 at most, ending at LIBERO's check_success: what ``collect_demonstrations`` sees
+before it discards failures. Episodes are appended to ``OUT/demos/<task>.jsonl`` as they finish, so a second run
+continues where one stopped; ``OUT/demos.md`` is rewritten after every task. ``--save-demos DIR`` also writes each
+task's successful episodes as a dataset (``DIR/<task>``, the format ``midas demos`` writes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+from midas.config import EnvConfig
+from midas.envs.experts import make_expert, run_expert_episode
+from midas.envs.libero_experts import SCRIPTS
+from midas.envs.libero_tasks import LIBERO_10, NUM_INIT_STATES, TASKS, parse_reset
+from midas.envs.registry import make_env
+from midas.io import atomic_write_text
+
+TARGET = 0.9  # issue 19: every LIBERO-10 task >= 90 % on its init states
+
+
+def parse_range(spec: str) -> list[int]:
+    first, _, last = spec.partition("-")
+    return list(range(int(first), int(last or first) + 1))
+
+
+def run_task(task: str, init_states: list[int], log: Path, save_demos: Path | None) -> list[dict]:
+    done = [json.loads(line) for line in log.read_text().splitlines()] if log.exists() else []
+    todo = [i for i in init_states if i not in {r["init_state"] for r in done}]
+    if not todo and not save_demos:
+        return done
+    env = make_env(task, "full", EnvConfig(family="libero"), seed=0)
+    expert = make_expert(env)
+    episodes = []
+    for i in todo if not save_demos else init_states:
+        env.reset_distribution = parse_reset(f"fixed:{i}")
+        wall, cpu = time.perf_counter(), time.process_time()
+        episode = run_expert_episode(env, expert, seed=i)
+        record = {"task": task, "init_state": i, "success": episode.success, "steps": episode.length,
+                  "cpu_s": round(time.process_time() - cpu, 2), "wall_s": round(time.perf_counter() - wall, 2)}
+        if i in todo:
+            with log.open("a") as f:
+                f.write(json.dumps(record) + "\n")
+            done.append(record)
+            print(json.dumps(record), flush=True)
+        if episode.success:
+            episodes.append(episode)
+    env.close()
+    if save_demos and episodes:
+        from midas.data.episodes import write_episodes
+
+        write_episodes(save_demos / task, episodes, overwrite=True,
+                       extra_info={"collection": {"task": task, "script": SCRIPTS[task].__name__,
+                                                  "init_states": init_states}})
+    return done
+
+
+def table(results: dict[str, list[dict]], command: str, init_states: list[int]) -> str:
+    lines = [
+        "# LIBERO-Long scripted demonstrators: success on the canonical init states",
+        "",
+        f"Command: `{command}`  ",
+        f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores shared with other jobs (nice 19), Python"
+        f" {platform.python_version()}; date {time.strftime('%Y-%m-%d')}.  ",
+        f"Init states {init_states[0]}-{init_states[-1]} of each task's {NUM_INIT_STATES} (LIBERO's .pruned_init),"
+        " fixtures placed with the init state's index as seed; every episode counted; success = LIBERO's"
+        " check_success within 500 primitive steps (the episode ends there). Steps: mean over successes. CPU s: mean"
+        " process time per episode (the wall-clock here depended on other jobs).",
+        "",
+        "| task | instruction | script | success | % | >= 90 % | mean steps | CPU s / episode |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for task in LIBERO_10:
+        words = TASKS[task].instruction
+        records = results.get(task, [])
+        if task not in SCRIPTS:
+            lines.append(f"| {task} | {words} | none yet | - | - | no | - | - |")
+            continue
+        if not records:
+            lines.append(f"| {task} | {words} | {SCRIPTS[task].__name__} | not run | - | - | - | - |")
+            continue
+        wins = [r for r in records if r["success"]]
+        rate = len(wins) / len(records)
+        steps = sum(r["steps"] for r in wins) / len(wins) if wins else float("nan")
+        cpu = sum(r["cpu_s"] for r in records) / len(records)
+        lines.append(f"| {task} | {words} | {SCRIPTS[task].__name__} | {len(wins)}/{len(records)} | {100 * rate:.0f}"
+                     f" | {'yes' if rate >= TARGET else 'no'} | {steps:.0f} | {cpu:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--tasks", default=",".join(t for t in LIBERO_10 if t in SCRIPTS))
+    parser.add_argument("--init-states", default=f"0-{NUM_INIT_STATES - 1}")
+    parser.add_argument("--out", default="results/libero")
+    parser.add_argument("--save-demos", default=None, help="also write each task's successes as a dataset here")
+    args = parser.parse_args()
+    out, init_states = Path(args.out), parse_range(args.init_states)
+    (out / "demos").mkdir(parents=True, exist_ok=True)
+    command = f"python benchmarks/libero_demos.py --init-states {args.init_states} --out {args.out}"
+    results = {}
+    for task in LIBERO_10:
+        log = out / "demos" / f"{task}.jsonl"
+        if task in args.tasks.split(","):
+            results[task] = run_task(task, init_states, log, Path(args.save_demos) if args.save_demos else None)
+        elif log.exists():
+            results[task] = [json.loads(line) for line in log.read_text().splitlines()]
+        atomic_write_text(out / "demos.md", table(results, command, init_states))
+    print((out / "demos.md").read_text())
+
+
+if __name__ == "__main__":
+    main()
