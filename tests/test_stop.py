@@ -1,6 +1,7 @@
 """SIGINT and SIGTERM make the long commands checkpoint at a safe point and exit with one sentence (midas.stop); the
 checkpoint resumes to the state of an uninterrupted run; checkpoints are sealed and a damaged one is refused."""
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -197,20 +198,27 @@ def same_files(a: Path, b: Path, names) -> None:
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
 
 
+def filtered_bc_argv(demos, base, out):
+    return ["filtered-bc", "--task", "door-unlock", "--demos", str(demos), "--base", str(base), "--reset", "fixed",
+            "--seed", "1", "--out", str(out), "--quiet", *[a for s in TINY_FILTERED_BC for a in ("--set", s)]]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted_filtered_bc_cli(door_unlock_demos, tiny_stage1, tmp_path_factory):
+    full = tmp_path_factory.mktemp("fbc") / "full"
+    assert main(filtered_bc_argv(door_unlock_demos, tiny_stage1, full)) == 0
+    return full
+
+
 @pytest.mark.parametrize("where", ["training", "rollouts"])
-def test_midas_filtered_bc_interrupted_resumes_to_the_uninterrupted_result(where, door_unlock_demos, tiny_stage1,
-                                                                          tmp_path, capsys, monkeypatch):
+def test_midas_filtered_bc_interrupted_resumes_to_the_uninterrupted_result(where, uninterrupted_filtered_bc_cli,
+                                                                          door_unlock_demos, tiny_stage1, tmp_path,
+                                                                          capsys, monkeypatch):
     """SIGTERM in round 1's Stage I steps (a checkpoint there) or in its rollouts (nothing to save: the round is
     redone); --resume ends where an uninterrupted run ends."""
     from midas.algos import filtered_bc
 
-    def argv(out):
-        return ["filtered-bc", "--task", "door-unlock", "--demos", str(door_unlock_demos), "--base", str(tiny_stage1),
-                "--reset", "fixed", "--seed", "1", "--out", str(out), "--quiet",
-                *[a for s in TINY_FILTERED_BC for a in ("--set", s)]]
-
-    full, out = tmp_path / "full", tmp_path / "split"
-    assert main(argv(full)) == 0
+    full, out = uninterrupted_filtered_bc_cli, tmp_path / "split"
     if where == "training":  # round 0 makes losses 1-4: the 6th is step 2 of round 1, saved when it ends
         signal_on(GeneralistPolicy, "loss", lambda n: n == 6, monkeypatch=monkeypatch)
         stopped_at = f"checkpoint at {str(out / 'round-1/state')!r}"
@@ -218,7 +226,7 @@ def test_midas_filtered_bc_interrupted_resumes_to_the_uninterrupted_result(where
         signal_on(filtered_bc, "evaluate", lambda n: n == 4, monkeypatch=monkeypatch)
         stopped_at = "the files already written are intact"
     capsys.readouterr()
-    assert main(argv(out)) == 143
+    assert main(filtered_bc_argv(door_unlock_demos, tiny_stage1, out)) == 143
     assert capsys.readouterr().err == (f"midas filtered-bc: interrupted by SIGTERM; {stopped_at}; resume with"
                                        f" 'midas filtered-bc --resume {out}'.\n")
     assert json.loads((out / "state.json").read_text())["round"] == 1 and not (out / "final_eval.json").exists()
@@ -229,36 +237,48 @@ def test_midas_filtered_bc_interrupted_resumes_to_the_uninterrupted_result(where
                          if k != "wall_seconds"}
     assert state(out) == state(full) and rows(out) == rows(full)
     finals = [json.loads((run / "final_eval.json").read_text()) for run in (out, full)]
-    assert [(f["successes"], f["lengths"]) for f in finals] == [(finals[1]["successes"], finals[1]["lengths"])] * 2
+    assert (finals[0]["successes"], finals[0]["lengths"]) == (finals[1]["successes"], finals[1]["lengths"])
 
 
 TINY_PRETRAIN = ["--tasks", "door-unlock", "--demos-per-task", "1", "--steps", "6", "--batch-size", "4",
                  "--eval-episodes", "1", "--quiet"]
 
 
-@pytest.mark.parametrize("where", ["training", "evaluation"])
-def test_midas_pretrain_interrupted_resumes_by_the_same_command(where, tmp_path, capsys, monkeypatch):
-    """SIGTERM in the flow-matching steps (a checkpoint) or the per-task evaluation (nothing to save: it is made
-    again); the same command again ends with the weights, loss log and evaluation of an uninterrupted run.
-
-    One torch thread: with two, the instruction embeddings that the checkpoint ships differ in their last bits
-    between a process that has already run the language model and one that has not (measured on this machine), which
-    is float scheduling, not resume."""
-    import torch
-
-    from midas.policies.generalist import pretrain
-
+@contextlib.contextmanager
+def one_torch_thread():
+    """With two torch threads, the instruction embeddings that a pretrained checkpoint ships differ in their last bits
+    between a process that has already run the language model and one that has not (measured on this machine): float
+    scheduling, not resume."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        _pretrain_stop_and_resume(where, tmp_path, capsys, monkeypatch, pretrain)
+        yield
     finally:
         torch.set_num_threads(threads)
 
 
-def _pretrain_stop_and_resume(where, tmp_path, capsys, monkeypatch, pretrain) -> None:
-    full, out = tmp_path / "full", tmp_path / "split"
-    assert main(["pretrain", "--out", str(full), *TINY_PRETRAIN]) == 0
+@pytest.fixture(scope="module")
+def uninterrupted_pretrain(tmp_path_factory):
+    full = tmp_path_factory.mktemp("pretrain") / "full"
+    with one_torch_thread():
+        assert main(["pretrain", "--out", str(full), *TINY_PRETRAIN]) == 0
+    return full
+
+
+@pytest.mark.parametrize("where", ["training", "evaluation"])
+def test_midas_pretrain_interrupted_resumes_by_the_same_command(where, uninterrupted_pretrain, tmp_path, capsys,
+                                                               monkeypatch):
+    """SIGTERM in the flow-matching steps (a checkpoint) or the per-task evaluation (nothing to save: it is made
+    again); the same command again ends with the weights, loss log and evaluation of an uninterrupted run (all on
+    one torch thread, as that run)."""
+    with one_torch_thread():
+        _pretrain_stop_and_resume(where, uninterrupted_pretrain, tmp_path, capsys, monkeypatch)
+
+
+def _pretrain_stop_and_resume(where, full, tmp_path, capsys, monkeypatch) -> None:
+    from midas.policies.generalist import pretrain
+
+    out = tmp_path / "split"
     if where == "training":
         signal_on(GeneralistPolicy, "loss", lambda n: n == 3, monkeypatch=monkeypatch)
         stopped_at = f"checkpoint at {str(out / 'train/state')!r}"
