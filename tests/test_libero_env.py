@@ -99,6 +99,8 @@ def test_shapes_spec_layout_and_instruction(env):
     assert 0.5 < grip[2] < 1.5  # above the table, in metres
     assert np.allclose(obs["state"][parts["object_3"]], 0)  # the scene has three slotted bodies
     assert 0 <= info["init_state"] < 50 and info["config"].ndim == 1
+    assert EnvConfig(family="libero").max_episode_steps == 500  # the paper's horizon; robosuite's own end is off
+    assert env.raw.env.ignore_done and env.raw.env.horizon > env.config.max_episode_steps
 
 
 @needs_libero
@@ -161,13 +163,12 @@ def test_a_scripted_demonstration_in_the_episode_format(tmp_path):
     assert back.instruction == get_task("libero-10-5").instruction
 
 
-def test_tasks_without_a_script_are_refused_in_one_sentence():
+def test_every_libero_10_task_has_a_script_and_others_are_refused():
     from types import SimpleNamespace
 
     from midas.envs.libero_experts import SCRIPTS, LiberoScriptedExpert
 
-    missing = [t for t in LIBERO_10 if t not in SCRIPTS]
-    for task in missing:
-        with pytest.raises(MidasError) as error:
-            LiberoScriptedExpert(SimpleNamespace(task=get_task(task), instruction=get_task(task).instruction))
-        assert one_sentence(str(error.value)) and "No scripted demonstrator" in str(error.value)
+    assert set(SCRIPTS) == set(LIBERO_10)
+    with pytest.raises(MidasError) as error:
+        LiberoScriptedExpert(SimpleNamespace(task=SimpleNamespace(name="libero-90-0"), instruction="open the drawer"))
+    assert one_sentence(str(error.value)) and "No scripted demonstrator for libero-90-0" in str(error.value)

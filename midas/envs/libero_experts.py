@@ -43,6 +43,14 @@ def rotation_about(axis, angle: float) -> np.ndarray:
     return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k)
 
 
+def leaning(direction, tilt: float) -> np.ndarray:
+    """Grip-site orientation with the fingers closing across the horizontal ``direction`` and the hand tilted by
+    ``tilt`` from top-down so that the fingers point along ``direction`` (0: straight down)."""
+    direction = np.asarray(direction, dtype=float) / np.linalg.norm(direction)
+    across = rot_z(np.arctan2(direction[1], direction[0]))
+    return rotation_about(np.cross(direction, [0.0, 0.0, 1.0]), tilt) @ across @ R_TOP_DOWN
+
+
 def axis_angle(rotation: np.ndarray) -> np.ndarray:
     """The rotation vector (axis times angle, radians) of a 3x3 rotation matrix."""
     cos = np.clip((np.trace(rotation) - 1) / 2, -1.0, 1.0)
@@ -250,9 +258,7 @@ class Controller:
         drive the grip site along ``direction`` (up to ``distance``) until ``done()``; back off and rise."""
         start, direction = np.asarray(start, dtype=float), np.asarray(direction, dtype=float)
         direction = direction / np.linalg.norm(direction)
-        across = rot_z(np.arctan2(direction[1], direction[0]))  # the hand's wide side faces the push
-        self.target_rot = rotation_about(np.cross(direction, [0.0, 0.0, 1.0]), tilt) @ across @ R_TOP_DOWN
-        self.grip = CLOSED
+        self.target_rot, self.grip = leaning(direction, tilt), CLOSED  # the hand's wide side faces the push
         yield from self.lift_to(start[2] + above)
         yield from self.move(start + [0, 0, above], tol=0.01)
         yield from self.move(start, tol=0.008, limit=80)
@@ -264,6 +270,74 @@ class Controller:
         yield from self.move(self.scene.grip_pos() - 0.03 * direction, tol=0.01, limit=20)
         yield from self.lift_to(start[2] + above)
         self.target_rot = R_TOP_DOWN.copy()
+
+    def pick_by_handle(self, obj: str, bar: np.ndarray, direction, tilt: float) -> Iterator[np.ndarray]:
+        """Pinch a vertical handle bar at ``bar`` with the fingers leaning along ``direction`` (toward the object),
+        coming in from behind the bar, and lift the object 1 cm; sets ``self.holding``."""
+        self.grip = OPEN
+        yield from self.lift_to(1.1)
+        self.target_rot = leaning(direction, tilt)
+        yield from self.stay(30)
+        approach = self.target_rot[:, 2]  # the grip site's z axis: where the fingers point
+        behind = bar - 0.10 * approach
+        yield from self.move(behind + [0, 0, 0.05], tol=0.01)
+        yield from self.move(behind, tol=0.008)
+        yield from self.move(bar + 0.002 * approach, tol=0.005, limit=100, hold=5)
+        yield from self.set_gripper(CLOSED, 15)
+        start = self.scene.pos(obj)[2]
+        yield from self.move(self.scene.grip_pos() + [0, 0, 0.01], tol=0.005, limit=20)
+        self.holding = self.scene.finger_gap() > 0.003 and self.scene.pos(obj)[2] - start > 0.005
+
+    def insert(self, obj: str, xy, floor: float, via: tuple = ()) -> Iterator[np.ndarray]:
+        """Slide the held ``obj`` horizontally, 1.5 cm above ``floor``, through the ``via`` points until its body
+        origin is over ``xy``; set it down, open, and draw the hand back the way the fingers point."""
+        scene = self.scene
+        lift = floor + 0.015 - scene.box(obj)[0][2]
+        yield from self.move(scene.grip_pos() + [0, 0, max(lift, 0.0)], tol=0.01, limit=60)
+        offset = scene.grip_pos() - scene.pos(obj)
+        height = scene.grip_pos()[2]
+        for point in (*via, xy):
+            goal = np.asarray(point, dtype=float) + offset[:2]
+            yield from self.move([goal[0], goal[1], height], tol=0.008 if point is xy else 0.02, limit=150)
+        yield from self.move([goal[0], goal[1], floor + 0.005 + offset[2]], tol=0.006, limit=60)
+        yield from self.set_gripper(OPEN, 12)
+        yield from self.move(scene.grip_pos() - 0.12 * self.target_rot[:, 2], tol=0.01, limit=60)
+
+    def close_door(self, joint: str, closed: Callable[[], bool], radius: float, z: float,
+                   limit: int = 200) -> Iterator[np.ndarray]:
+        """Swing a door on a vertical hinge (``joint``, opening at negative angles, its closed leaf along the hinge
+        frame's +x) shut: the closed fingers press its outer face ``radius`` from the hinge, at height ``z``, and
+        lead it along its arc until ``closed()``."""
+        scene = self.scene
+        model = scene.model
+        jid = model.joint(joint).id
+        hinge = scene.data.xanchor[jid].copy()
+
+        def angle() -> float:
+            return float(scene.data.qpos[model.jnt_qposadr[jid]])
+
+        def leaf(phi: float) -> np.ndarray:  # the leaf's direction from the hinge
+            return np.array([np.cos(phi), np.sin(phi), 0.0])
+
+        def sweep(phi: float) -> np.ndarray:  # where the leaf moves as it closes
+            return np.array([-np.sin(phi), np.cos(phi), 0.0])
+
+        self.grip = CLOSED
+        yield from self.lift_to(z + 0.11)  # rise before turning the hand top-down: turning near the leaf swings it
+        self.target_rot = R_TOP_DOWN.copy()
+        yield from self.stay(20)
+        start = hinge + radius * leaf(angle()) - 0.05 * sweep(angle())  # behind the leaf's outer face
+        start[2] = z
+        yield from self.move([start[0], start[1], z + 0.11], tol=0.01)
+        yield from self.move(start, tol=0.008, limit=80)
+        for _ in range(limit):
+            if closed():
+                break
+            phi = angle()
+            target = hinge + radius * leaf(min(phi + 0.25, 0.15)) - 0.01 * sweep(phi)
+            target[2] = z
+            yield self.action(target)
+        yield from self.move(scene.grip_pos() - 0.04 * sweep(angle()), tol=0.01, limit=20)
 
     def turn_knob(self, knob_body: str, z: float, angle: float = 1.0) -> Iterator[np.ndarray]:
         """Grasp a knob from above and turn it by ``angle`` (radians, a yaw ramp), then let go."""
@@ -443,6 +517,49 @@ def book_in_caddy(c: Controller) -> Iterator[np.ndarray]:
                                 release_above=0.01)
 
 
+HANDLE_TILT = 1.0  # rad from top-down: fingers toward the mug and down at its handle (1.3 is out of the arm's reach)
+# The microwave's cavity in its body frame (LIBERO's microwave, not rotated in LIBERO-Long): its front plane and floor
+# top; where the mug goes (its origin) and, first, a point in front of the cavity on the side away from the hinge,
+# because the hand, 21 cm wide along the fingers' closing axis, would meet a door opened less than ~80 degrees
+# on a straight path, and the cavity's right frame at its end.
+MICROWAVE_FRONT, MICROWAVE_FLOOR = -0.088, 0.024
+MUG_INSIDE, MUG_APPROACH = (-0.03, MICROWAVE_FRONT + 0.085), (0.005, MICROWAVE_FRONT - 0.10)
+
+
+def handle_bar(scene: Scene, mug: str) -> tuple[np.ndarray, np.ndarray]:
+    """The handle's outermost collision geom (its vertical bar) and the horizontal direction from it to the mug."""
+    geoms = scene._collision_geoms(mug)
+    low, high = scene.box(mug)
+    along = int(np.argmax(high[:2] - low[:2]))
+    positions = scene.data.geom_xpos[geoms]
+    handle_high = (low[along] + high[along]) / 2 > positions[:, along].mean()  # as in rim_grasp
+    bar = positions[np.argmax(positions[:, along]) if handle_high else np.argmin(positions[:, along])].copy()
+    direction = np.zeros(3)
+    direction[along] = -1.0 if handle_high else 1.0
+    return bar, direction
+
+
+def mug_in_microwave(c: Controller) -> Iterator[np.ndarray]:
+    """The mug into the open microwave, then the door shut.
+
+    A top-down grasp cannot put the mug inside (the hand above it meets the microwave's top), so the fingers pinch
+    the mug's handle leaning in from behind it, slide the mug over the cavity's floor until the handle has passed
+    the door's plane, and draw back; then the closed fingers swing the door shut by its outer face.
+    """
+    scene, mug, region = c.scene, "white_yellow_mug_1", "microwave_1_heating_region"
+    for _ in range(2):
+        bar, direction = handle_bar(scene, mug)
+        yield from c.pick_by_handle(mug, bar, direction, HANDLE_TILT)
+        if not c.holding:
+            continue
+        body = scene.pos("microwave_1")
+        yield from c.insert(mug, body[:2] + MUG_INSIDE, floor=body[2] + MICROWAVE_FLOOR, via=(body[:2] + MUG_APPROACH,))
+        if scene.contains(region, mug):
+            break
+    door = scene.state_of("microwave_1")
+    yield from c.close_door("microwave_1_microjoint", door.is_close, radius=0.18, z=1.09)
+
+
 def mug_and_pudding(c: Controller) -> Iterator[np.ndarray]:
     yield from _mug_onto(c, "porcelain_mug_1", "plate_1")
     yield from _onto_region(c, "chocolate_pudding_1", "living_room_table_plate_right_region", away_from="plate_1")
@@ -463,6 +580,7 @@ SCRIPTS: dict[str, Callable[[Controller], Iterator[np.ndarray]]] = {
     "libero-10-6": mug_and_pudding,
     "libero-10-7": soup_and_cheese,
     "libero-10-8": both_mokas,
+    "libero-10-9": mug_in_microwave,
 }
 """midas task name -> its script."""
 
