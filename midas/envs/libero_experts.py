@@ -506,7 +506,9 @@ def book_in_caddy(c: Controller) -> Iterator[np.ndarray]:
     def across_thickness():
         thickness = scene.rot(book)[:, 0]
         low, high = scene.box(book)
-        return (low[:2] + high[:2]) / 2, float(np.arctan2(thickness[1], thickness[0]) - np.pi / 2)
+        yaw = np.arctan2(thickness[1], thickness[0]) - np.pi / 2
+        return (low[:2] + high[:2]) / 2, float((yaw + np.pi / 2) % np.pi - np.pi / 2)  # the fingers are symmetric:
+        # the equivalent yaw within 90 degrees of the start keeps the wrist inside its joint range
 
     def fingers_along_x(yaw: float) -> float:  # the nearest yaw at which the fingers close along x
         return yaw + (np.pi / 2 - yaw + np.pi / 2) % np.pi - np.pi / 2
