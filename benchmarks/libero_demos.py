@@ -68,8 +68,9 @@ def table(results: dict[str, list[dict]], command: str, init_states: list[int]) 
         "# LIBERO-Long scripted demonstrators: success on the canonical init states",
         "",
         f"Command: `{command}`  ",
-        f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores shared with other jobs (nice 19), Python"
-        f" {platform.python_version()}; date {time.strftime('%Y-%m-%d')}.  ",
+        f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores shared with other jobs"
+        f" (load {os.getloadavg()[0]:.1f} at the"
+        f" end), Python {platform.python_version()}; date {time.strftime('%Y-%m-%d')}.  ",
         f"Init states {init_states[0]}-{init_states[-1]} of each task's {NUM_INIT_STATES} (LIBERO's .pruned_init),"
         " fixtures placed with the init state's index as seed; every episode counted; success = LIBERO's"
         " check_success within 500 primitive steps (the episode ends there). Steps: mean over successes. CPU s: mean"

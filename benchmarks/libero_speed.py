@@ -77,7 +77,7 @@ def main() -> None:
         "",
         f"Command: `{command}`  ",
         f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores shared with other jobs (load {load:.1f} at the"
-        f" end, nice 19), Python {platform.python_version()}; date {time.strftime('%Y-%m-%d')}.  ",
+        f" end), Python {platform.python_version()}; date {time.strftime('%Y-%m-%d')}.  ",
         f"{args.episodes} resets per task, each followed by up to {args.chunks} chunks of 10 uniform random actions in"
         " [-0.3, 0.3]. Reset = LIBERO's reset, the init state and 10 settling steps. CPU = process time.",
         "",
