@@ -237,7 +237,8 @@ class Bench:
             if rec is None:
                 task, method, seed = job
                 saved = [(d, d / "runs" / f"{task}-{method}-s{seed}.json") for d in [self.config.out, *merge]]
-                rec = next((read_record(p) | {"source": str(d)} for d, p in saved if p.exists()), None)
+                rec = next((with_source(read_record(p), d, own=d == self.config.out) for d, p in saved if p.exists()),
+                           None)
             if rec is not None:
                 records.append(rec)
         return records
@@ -430,6 +431,12 @@ def paired_lines(paired: list[dict[str, Any]]) -> list[str]:
         pair = f"{row['a']} − {row['b']}"
         lines.append(f"| {pair} | {row['n']} | {row['mean_difference']:+.1f} | {ci} | {p} | {mark} |")
     return lines
+
+
+def with_source(rec: dict[str, Any], folder: Path, own: bool) -> dict[str, Any]:
+    """A per-run record read from a results folder, its ``source`` that folder; a record that this bench's own folder
+    holds keeps the source it was merged from, so that reporting again does not lose where it came from."""
+    return rec | {"source": rec["source"] if own and rec.get("source") else str(folder)}
 
 
 def source_lines(sources: dict[str, int], records: list[dict[str, Any]]) -> list[str]:

@@ -100,8 +100,10 @@ def test_report_only_merges_the_records_of_other_benches(tmp_path, capsys):
     assert f"| 1 | {other} |" in table and "1 without provenance" in table  # written before provenance was kept
     merged = json.loads((tmp_path / "merged" / "results.json").read_text())["runs"][0]
     assert merged["source"] == str(other) and merged["provenance"] is None
-    assert main(argv) == 0  # now read back from this bench's own per-run JSON
-    assert f"| 1 | {tmp_path / 'merged'} |" in (tmp_path / "merged" / "table.md").read_text()
+    assert main(argv) == 0  # now read back from this bench's own per-run JSON, which keeps where it came from
+    assert f"| 1 | {other} |" in (tmp_path / "merged" / "table.md").read_text()
+    own = json.loads((tmp_path / "merged" / "runs" / "door-unlock-zero-shot-s0.json").read_text())
+    assert own["source"] == str(other)
     (other / "runs" / "door-unlock-zero-shot-s0.json").write_text(json.dumps({"task": "door-unlock"}))
     (tmp_path / "merged" / "runs" / "door-unlock-zero-shot-s0.json").unlink()
     capsys.readouterr()
