@@ -2,8 +2,8 @@
 
 Per (task, seed) every method shares the same K scripted demonstrations and the same pi_base^K (Stage I), so the
 columns differ only in the method. Each step is a ``midas`` command, run in a process of its own as a typed
-:class:`midas.commands.Call` (``python -m midas.worker``), with its log beside its output; the logs and records show
-each call's equivalent command line::
+:class:`midas.commands.Call` (``python -m midas.worker``) on a backend (:mod:`midas.backends`: this machine, or a Ray
+cluster), with its log beside its output; the logs and records show each call's equivalent command line::
 
     RUNS/TASK/sSEED/demos              midas demos --num K --seed SEED
     RUNS/TASK/sSEED/stage1             midas bc (pi_base^K)
@@ -23,11 +23,10 @@ command recorded when it ran: commit, times, machine load).
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import platform
-import subprocess
-import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -36,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from midas.backends import LocalBackend, RayBackend, Step, run_midas  # noqa: F401 (run_midas: benchmarks/ use it)
 from midas.commands import Call
 from midas.errors import MidasError
 from midas.evaluation import EVAL_SEED_OFFSET
@@ -43,26 +43,6 @@ from midas.io import atomic_write_json, atomic_write_text, ensure_writable_dir
 from midas.locks import run_lock
 from midas.stats import (BOOTSTRAP_RESAMPLES, EXACT_MAX_PAIRS, MIN_PAIRS_FOR_INTERVAL, PERMUTATION_RESAMPLES,
                          STATS_SEED, compare)
-
-
-def run_midas(call: Call, log: Path) -> None:
-    """Run ``call`` in a worker process, single-threaded (two runs share the 2 cores), appending its output to
-    ``log`` after the equivalent command line; raise on failure.
-
-    A process per run, not a thread: torch's thread count is fixed when it is first imported, and a run can crash,
-    be killed or leak memory without taking the bench down.
-    """
-    log.parent.mkdir(parents=True, exist_ok=True)
-    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    with log.open("a") as handle:
-        handle.write("$ " + call.command_line() + "\n")
-        handle.flush()
-        done = subprocess.run([sys.executable, "-m", "midas.worker", call.to_json()], stdout=handle,
-                              stderr=subprocess.STDOUT, env=env)
-    if done.returncode != 0:
-        lines = [line for line in log.read_text().splitlines() if line.strip()]
-        why = f": {lines[-1]}" if lines and lines[-1].startswith("midas ") else ""  # a MidasError's one line
-        raise MidasError(f"'{call.command_line()}' failed (exit {done.returncode}{why}); see {log}.")
 
 
 @dataclass(frozen=True)
@@ -113,6 +93,86 @@ METHODS: dict[str, Method] = {
 }
 
 
+# -- grids: a method with config values of its own --------------------------------------------------------------------
+GRID_MARK = "@"  # METHOD@SECTION.FIELD=VALUE,...: the method with those values too (a column and run folder name)
+SHARED_SECTIONS = ("stage1", "pretrain")  # made once per (task, seed), not per method: a grid over them changes nothing
+
+
+def split_values(text: str) -> list[str]:
+    """``text`` cut at its commas outside brackets: ``10,[16,16]`` is ``10`` and ``[16,16]``."""
+    parts, depth, current = [], 0, ""
+    for char in text:
+        depth += {"[": 1, "]": -1}.get(char, 0)
+        if char == "," and depth == 0:
+            parts.append(current)
+            current = ""
+        else:
+            current += char
+    return [part for part in [*parts, current] if part]
+
+
+def split_methods(text: str) -> list[str]:
+    """``--methods`` as names: cut at its commas, where a KEY=VALUE piece continues the grid point before it
+    (``bc,midas@stage2.a=1,stage2.b=2`` is bc and one grid point of midas)."""
+    names: list[str] = []
+    for piece in split_values(text):
+        if "=" in piece and GRID_MARK not in piece and names and GRID_MARK in names[-1]:
+            names[-1] += "," + piece
+        else:
+            names.append(piece)
+    return names
+
+
+def method_spec(name: str) -> Method:
+    """The Method a column stands for: one of METHODS by name, or a grid point ``METHOD@KEY=VALUE,...`` (an rl or
+    filtered-bc method with those config values added to its own)."""
+    base, _, point = name.partition(GRID_MARK)
+    if base not in METHODS:
+        raise MidasError(f"Unknown method {base!r}: expected one of {', '.join(METHODS)}.")
+    spec = METHODS[base]
+    if not point:
+        return spec
+    if spec.kind == "eval":
+        raise MidasError(f"Method {name!r} gives config values to {base}, an evaluation of a shared policy: expected"
+                         " an rl or filtered-bc method.")
+    if "/" in point:
+        raise MidasError(f"Method {name!r} holds a '/': expected values that can name a run folder.")
+    sets = tuple(split_values(point))
+    return Method(f"{spec.description}; with {', '.join(sets)}", spec.kind, spec.policy, (*spec.overrides, *sets))
+
+
+def expand_grid(methods: list[str], grid: list[str]) -> list[str]:
+    """Every rl or filtered-bc method once per point of ``grid`` (``SECTION.FIELD=V1,V2,...`` entries; every
+    combination, in the order given), each a method of its own name (``midas@stage2.parl_steps=10``); evaluations
+    (zero-shot, bc) once, since they do not depend on the grid's values."""
+    if not grid:
+        return methods
+    axes, keys = [], set()
+    for entry in grid:
+        key, equals, values = entry.partition("=")
+        if not equals or "." not in key or not split_values(values):
+            raise MidasError(f"--grid {entry!r} is not SECTION.FIELD=V1,V2,...: expected e.g."
+                             " --grid stage2.parl_steps=10,30.")
+        if key.split(".")[0] in SHARED_SECTIONS:
+            raise MidasError(f"--grid {entry!r} varies {key}, which every method of a (task, seed) shares: expected"
+                             " values of the methods' own runs (stage2, replay, dice_rl, dsrl, filtered_bc, env).")
+        if key in keys:
+            raise MidasError(f"--grid names {key} twice: expected one --grid per field, with all its values.")
+        keys.add(key)
+        axes.append([f"{key}={value}" for value in split_values(values)])
+    points = [",".join(point) for point in itertools.product(*axes)]
+    expanded = []
+    for name in methods:
+        if method_spec(name).kind == "eval":
+            expanded.append(name)
+        else:
+            mark = "," if GRID_MARK in name else GRID_MARK
+            expanded += [f"{name}{mark}{point}" for point in points]
+    if expanded == methods:
+        raise MidasError("--grid varies the runs of rl and filtered-bc methods: expected one of them in --methods.")
+    return expanded
+
+
 @dataclass
 class BenchConfig:
     tasks: list[str]
@@ -136,14 +196,12 @@ def validate(config: BenchConfig) -> BenchConfig:
     from midas.envs.resets import parse_reset
     from midas.envs.tasks import resolve_tasks
 
-    unknown = [m for m in config.methods if m not in METHODS]
-    if unknown:
-        raise MidasError(f"Unknown method {unknown[0]!r}: expected one of {', '.join(METHODS)}.")
+    specs = {name: method_spec(name) for name in config.methods}
     if not config.methods or not config.seeds:
         raise MidasError("--methods and --seeds must not be empty: expected at least one of each.")
     config.tasks = resolve_tasks(",".join(config.tasks))
     for name in config.methods:
-        apply_overrides(get_preset(config.preset), [*config.overrides, *METHODS[name].overrides])
+        apply_overrides(get_preset(config.preset), [*config.overrides, *specs[name].overrides])
     for task in config.tasks:
         parse_reset(config.reset, task)
     if config.num_demos < 1 or config.workers < 1 or config.episodes < 1:
@@ -154,12 +212,20 @@ def validate(config: BenchConfig) -> BenchConfig:
 
 
 class Bench:
-    def __init__(self, config: BenchConfig, quiet: bool = False):
+    """The grid of ``config``; each of its steps runs on ``backend`` (default: worker processes on this machine)."""
+
+    def __init__(self, config: BenchConfig, quiet: bool = False, backend: LocalBackend | RayBackend | None = None):
         self.config, self.quiet = validate(config), quiet
+        self.backend = backend or LocalBackend(config.workers)
+        self.cwd = os.getcwd()  # where the steps' relative paths point, on every node (run folders are shared)
 
     # -- one run -------------------------------------------------------------------------------------------------------
     def folder(self, task: str, seed: int) -> Path:
         return self.config.runs / task / f"s{seed}"
+
+    def step(self, call: Call, log: Path, done: Path, resume: Call | None = None) -> None:
+        """Run ``call`` on the backend unless ``done`` exists (or its ``resume`` where its run folder was started)."""
+        self.backend.execute(Step(call, str(log), str(done), self.cwd, resume))
 
     def _prerequisites(self, task: str, seed: int) -> list[Call]:
         """The demos and pi_base^K of (task, seed), made once and shared by every method: the (task, seed) folder's
@@ -169,59 +235,78 @@ class Bench:
                      overwrite=True, quiet=True)
         stage1 = Call("bc", task=task, demos=str(folder / "demos"), out=str(folder / "stage1"), seed=seed,
                       preset=c.preset, quiet=True, base=c.base, set=tuple(c.overrides), tensorboard=c.tensorboard)
-        with run_lock(folder, "bench", wait=True):
-            if not (folder / "demos" / "meta" / "info.json").exists():
-                run_midas(demos, folder / "demos.log")
-            if not (folder / "stage1" / "policy" / "config.json").exists():
-                run_midas(stage1, folder / "stage1.log")
+        with run_lock(folder, "bench", wait=True):  # held here, by the bench, wherever the steps run
+            self.step(demos, folder / "demos.log", folder / "demos" / "meta" / "info.json")
+            self.step(stage1, folder / "stage1.log", folder / "stage1" / "policy" / "config.json")
         return [demos, stage1]
 
     def result_path(self, task: str, method: str, seed: int) -> Path:
         folder = self.folder(task, seed)
-        return folder / f"{method}.eval.json" if METHODS[method].kind == "eval" else folder / method / "final_eval.json"
+        return folder / f"{method}.eval.json" if method_spec(method).kind == "eval" else folder / method / "final_eval.json"
 
     def run_one(self, task: str, method: str, seed: int) -> dict[str, Any]:
         """Make (task, method, seed) if it is not finished; return its record."""
-        c, spec, folder = self.config, METHODS[method], self.folder(task, seed)
+        c, spec, folder = self.config, method_spec(method), self.folder(task, seed)
         result = self.result_path(task, method, seed)
         calls = self._prerequisites(task, seed) if spec.policy == "stage1" or spec.kind == "rl" else []
         policy = str(folder / "stage1") if spec.policy == "stage1" else c.base
         if spec.kind == "eval":
             call = Call("eval", task=task, episodes=c.episodes, reset=c.reset, seed=EVAL_SEED_OFFSET + seed,
                         json=str(result), quiet=True, policy=policy)
-            if not result.exists():
-                run_midas(call, folder / f"{method}.log")
+            self.step(call, folder / f"{method}.log", result)
         else:
             run_dir, command = folder / method, "rl" if spec.kind == "rl" else "filtered-bc"
             sets = (*c.overrides, *spec.overrides, f"stage2.eval_episodes={c.episodes}")
             call = Call(command, task=task, demos=str(folder / "demos"), reset=c.reset, seed=seed, preset=c.preset,
                         out=str(run_dir), quiet=True, base=policy, set=sets, tensorboard=c.tensorboard)
-            if not result.exists():
-                resume = Call(command, resume=str(run_dir), quiet=True, tensorboard=c.tensorboard)
-                run_midas(resume if (run_dir / "run.json").exists() else call, folder / f"{method}.log")
+            resume = Call(command, resume=str(run_dir), quiet=True, tensorboard=c.tensorboard)
+            self.step(call, folder / f"{method}.log", result, resume)
         return record(task, method, seed, result, [*calls, call])
 
     # -- the grid ------------------------------------------------------------------------------------------------------
     def jobs(self) -> list[tuple[str, str, int]]:
         """Seed by seed, so that an interrupted bench holds whole seeds; evaluations first within a seed."""
-        order = sorted(self.config.methods, key=lambda m: METHODS[m].kind != "eval")
+        order = sorted(self.config.methods, key=lambda m: method_spec(m).kind != "eval")
         return [(t, m, s) for s in self.config.seeds for t in self.config.tasks for m in order]
 
     def run(self) -> list[dict[str, Any]]:
+        """Run every unfinished job; a run that fails does not stop the others, and after the table is written the
+        failures are raised together."""
         from tqdm import tqdm
 
         jobs = self.jobs()
         done = [self.record_if_done(*job) for job in jobs]
         todo = [job for job, rec in zip(jobs, done) if rec is None]
         records = [rec for rec in done if rec is not None]
+        failures: list[MidasError] = []
+
+        def attempt(job: tuple[str, str, int]) -> dict[str, Any] | MidasError:
+            try:
+                return self.run_one(*job)
+            except MidasError as error:
+                return error
+
         started = time.time()
-        with ThreadPoolExecutor(self.config.workers) as pool, tqdm(
-                total=len(jobs), initial=len(records), desc="bench", unit="run", disable=self.quiet) as bar:
-            for rec in pool.map(lambda job: self.run_one(*job), todo):
-                records.append(rec)
-                bar.update(1)
-                self.aggregate(records, time.time() - started)  # the tables stay current while the bench runs
+        if todo:  # a Ray backend connects (or starts its cluster) only when there is something to run
+            self.backend.start()
+        try:
+            with ThreadPoolExecutor(self.backend.slots(len(todo))) as pool, tqdm(
+                    total=len(jobs), initial=len(records), desc="bench", unit="run", disable=self.quiet) as bar:
+                for outcome in pool.map(attempt, todo):
+                    bar.update(1)
+                    if isinstance(outcome, MidasError):
+                        failures.append(outcome)
+                        continue
+                    records.append(outcome)
+                    self.aggregate(records, time.time() - started)  # the tables stay current while the bench runs
+        finally:
+            self.backend.close()
         self.aggregate(records, time.time() - started)
+        if len(failures) == 1:
+            raise failures[0]
+        if failures:
+            raise MidasError(f"{len(failures)} of {len(todo)} runs failed, the others finished: "
+                             + " ".join(str(error) for error in failures))
         return records
 
     def record_if_done(self, task: str, method: str, seed: int) -> dict[str, Any] | None:
@@ -304,7 +389,7 @@ def record(task: str, method: str, seed: int, result: Path, calls: list[Call]) -
            "episodes": data["episodes"], "ci95": data.get("ci95"), "mean_length": data.get("mean_length"),
            "commands": [call.command_line() for call in calls], "eval_seed": data.get("seed"),
            "provenance": data.get("provenance")}  # None: written before midas recorded it
-    if METHODS[method].kind == "eval":
+    if method_spec(method).kind == "eval":
         rec["config"] = {k: data[k] for k in EVAL_SETTINGS if k in data}
         rec["source"] = str(result)
         if "seconds" in data:
@@ -462,11 +547,11 @@ def plot_curves(records: list[dict[str, Any]], task: str, path: Path) -> None:
     if not records:
         return
     fig, ax = plt.subplots(figsize=(6.5, 4))
-    methods = sorted({r["method"] for r in records}, key=list(METHODS).index)
+    methods = sorted({r["method"] for r in records}, key=lambda m: (list(METHODS).index(m.partition(GRID_MARK)[0]), m))
     for i, method in enumerate(methods):
         runs = [r for r in records if r["method"] == method]
         color = f"C{i}"
-        if METHODS[method].kind == "eval":
+        if method_spec(method).kind == "eval":
             ax.axhline(100 * np.mean([r["success_rate"] for r in runs]), color=color, ls="--", label=method)
             continue
         curves = [r.get("curve", []) for r in runs if r.get("curve")]

@@ -484,11 +484,16 @@ def _seeds(text: str) -> list[int]:
 
 
 def cmd_bench(args: BenchArgs) -> int:
-    from midas.bench import Bench, BenchConfig
+    from midas.backends import make_backend
+    from midas.bench import Bench, BenchConfig, expand_grid, split_methods
     from midas.locks import run_lock
 
     out = Path(args.out)
-    config = BenchConfig(tasks=[args.tasks], methods=[m for m in args.methods.split(",") if m], seeds=_seeds(args.seeds),
+    # the backend's options are checked (and ray imported) before anything is written; it starts when runs do
+    backend = make_backend(args.backend, args.workers, args.address, args.cpus_per_run, args.gpus_per_run,
+                           quiet=args.quiet)
+    methods = expand_grid(split_methods(args.methods), list(args.grid))
+    config = BenchConfig(tasks=[args.tasks], methods=methods, seeds=_seeds(args.seeds),
                          out=out, runs=Path(args.runs or Path("runs", "bench", out.name)), num_demos=args.num_demos,
                          reset=args.reset, preset=args.preset, overrides=list(args.set), base=args.base,
                          episodes=args.episodes, workers=args.workers, tensorboard=args.tensorboard)
@@ -498,7 +503,7 @@ def cmd_bench(args: BenchArgs) -> int:
             raise MidasError(f"--merge {folder} has no runs/ folder: expected the --out folder of a midas bench.")
     if merge and not args.report_only:
         raise MidasError("--merge only fills the table of --report-only: expected --report-only with it.")
-    bench = Bench(config, quiet=args.quiet)
+    bench = Bench(config, quiet=args.quiet, backend=backend)
     # the results folder is this bench's alone; run folders are locked by their own midas commands, and the shared
     # demos and Stage I of a (task, seed) by Bench._prerequisites, so benches over one --runs can run side by side
     with run_lock(out, "bench"):

@@ -15,7 +15,7 @@ import dataclasses
 import json
 import typing
 from dataclasses import dataclass
-from typing import Annotated, Any, ClassVar
+from typing import Annotated, Any, ClassVar, Literal
 
 from tyro.conf import Positional, Suppress, UseAppendAction, arg
 
@@ -245,13 +245,15 @@ class FilteredBcArgs(RunInputs, Command):
 
 @dataclass(kw_only=True)
 class BenchArgs(TensorBoard, Quiet, Overrides, Preset, Reset, Command):
-    """a resumable grid of tasks x methods x seeds, aggregated into side-by-side tables"""
+    """a resumable grid of tasks x methods x seeds (on this machine or a Ray cluster), aggregated into side-by-side
+    tables"""
 
     name: ClassVar[str] = "bench"
     tasks: str = "ML45-test"
     """split or comma-separated tasks"""
     methods: str = "zero-shot,bc,midas"
-    """comma-separated methods (listed above; README.md and docs/architecture.md say what each is)"""
+    """comma-separated methods (listed above; README.md and docs/architecture.md say what each is); METHOD@KEY=VALUE,...
+    is an rl / filtered-bc method with config values of its own (what --grid makes)"""
     seeds: str = "3"
     """number of seeds (0..N-1) or a comma-separated list ('2,' = seed 2)"""
     out: str
@@ -265,7 +267,20 @@ class BenchArgs(TensorBoard, Quiet, Overrides, Preset, Reset, Command):
     episodes: int = 50
     """evaluation episodes of every reported number"""
     workers: int = 2
-    """runs at a time, each single-threaded"""
+    """runs at a time, each single-threaded (local backend; on Ray the cluster's free CPUs decide)"""
+    backend: Literal["local", "ray"] = "local"
+    """where the runs execute: local (worker processes here) or ray (each run a Ray task; the ray extra). With ray,
+    run folders (--runs, --out, --base) must lie on storage every node reaches under the same path"""
+    address: str | None = None
+    """with --backend ray: the cluster to run on, HOST:PORT as `ray start --head` prints it, or auto (default: a
+    local Ray cluster started for this command)"""
+    cpus_per_run: float | None = None
+    """with --backend ray: CPUs each run declares to Ray (default 1: a run is single-threaded)"""
+    gpus_per_run: float | None = None
+    """with --backend ray: GPUs each run declares to Ray (default 0: midas runs on the CPU today)"""
+    grid: Annotated[tuple[str, ...], UseAppendAction, arg(metavar="SECTION.FIELD=V1,V2,...")] = ()
+    """run each rl / filtered-bc method once per combination of these values, as a method of its own
+    (METHOD@SECTION.FIELD=V,...), e.g. --grid stage2.parl_steps=10,30 --grid stage2.exploration_std=0.05,0.1"""
     report_only: bool = False
     """aggregate the finished runs, run nothing"""
     merge: Annotated[tuple[str, ...], UseAppendAction, arg(metavar="RESULTS_DIR")] = ()

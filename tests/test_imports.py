@@ -27,7 +27,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("harness", ("midas.evaluation", "midas.flow_training")),
     ("policies", ("midas.policies", "midas.inputs")),
     ("algos", ("midas.algos",)),
-    ("entry points", ("midas.commands", "midas.bench", "midas.cli", "midas.worker")),
+    ("entry points", ("midas.commands", "midas.backends", "midas.bench", "midas.cli", "midas.worker")),
 ]
 """Each layer's modules and packages (a package stands for all its modules)."""
 
