@@ -123,12 +123,13 @@ class RayBackend:
         self.task: Any = None
 
     def start(self) -> None:
-        ray = self.ray
-        if self.address is None:
-            os.environ.setdefault("RAY_AUTH_MODE", "disabled")  # a cluster of this command alone: no token file
+        ray, own = self.ray, {}
+        if self.address is None:  # a cluster of this command alone: no token file, no dashboard
+            os.environ.setdefault("RAY_AUTH_MODE", "disabled")
+            own = {"include_dashboard": False}
         try:
-            ray.init(address=self.address, include_dashboard=False, log_to_driver=False,
-                     logging_level="ERROR" if self.quiet else "WARNING")
+            ray.init(address=self.address, log_to_driver=False, logging_level="ERROR" if self.quiet else "WARNING",
+                     **own)
         except Exception as error:  # ConnectionError, and Ray's own errors: an address that holds no cluster
             raise MidasError(f"Cannot reach a Ray cluster at --address {self.address} ({reason(error)}): expected"
                              " the address that `ray start --head` printed (HOST:PORT) or 'auto'.") from None

@@ -104,16 +104,18 @@ def ray_cluster():
     home folder, no auth token) and stopped at the end; yields the head's address and the environment."""
     ray = pytest.importorskip("ray")
     temp = Path(tempfile.mkdtemp(prefix="ray", dir="/tmp"))  # short: Ray's socket paths must stay under 108 bytes
+    # the Ray workers import midas from this checkout, and Ray's files (a home folder too) go to the temp dir
     env = dict(os.environ, RAY_AUTH_MODE="disabled", HOME=str(temp / "home"), OMP_NUM_THREADS="1",
-               RAY_USAGE_STATS_ENABLED="0")
+               RAY_USAGE_STATS_ENABLED="0", PYTHONPATH=str(ROOT))
     (temp / "home").mkdir()
     ray_cli, address = str(Path(sys.executable).parent / "ray"), f"127.0.0.1:{free_port()}"
     common = ["--num-cpus=1", "--node-ip-address=127.0.0.1", "--disable-usage-stats"]
+    patch = pytest.MonkeyPatch()
     try:
         subprocess.run([ray_cli, "start", "--head", f"--port={address.split(':')[1]}", f"--temp-dir={temp}",
                         "--include-dashboard=false", *common], env=env, check=True, capture_output=True)
         subprocess.run([ray_cli, "start", f"--address={address}", *common], env=env, check=True, capture_output=True)
-        os.environ["RAY_AUTH_MODE"] = "disabled"  # the bench's driver runs in this process
+        patch.setenv("RAY_AUTH_MODE", "disabled")  # the bench's driver runs in this process
         ray.init(address=address, logging_level="ERROR")
         nodes = [node for node in ray.nodes() if node["Alive"]]
         ray.shutdown()
@@ -121,6 +123,7 @@ def ray_cluster():
         yield address, env
     finally:
         subprocess.run([ray_cli, "stop", "--force"], env=env, capture_output=True)
+        patch.undo()
         shutil.rmtree(temp, ignore_errors=True)
 
 
@@ -205,7 +208,8 @@ def test_a_ray_worker_killed_mid_run_is_retried_and_its_run_resumes(ray_cluster,
     workers = [line.rsplit("PID ", 1)[1] for line in log if line.startswith("# on Ray node")]
     assert len(workers) == 2 and workers[0] == str(ray_worker) != workers[1]
     # the killed rl process died with its Ray worker (it would hold the lock and the resume would be refused)
-    assert not Path(f"/proc/{holder}").exists()
+    stat = Path(f"/proc/{holder}/stat")
+    assert not stat.exists() or stat.read_text().rsplit(")", 1)[1].split()[0] == "Z"  # gone, or dead and unreaped
     # nothing lost or duplicated: the same rows and final evaluation as the uninterrupted local run, one record
     reference = local_bench / "runs" / "door-unlock" / "s0" / "midas"
     assert metrics_rows(run_dir) == metrics_rows(reference)
