@@ -118,15 +118,15 @@ class RayBackend:
     name = "ray"
 
     def __init__(self, address: str | None, cpus: float = 1.0, gpus: float = 0.0, quiet: bool = False):
+        if address is None:  # a cluster of this command alone: no token file (Ray reads this when imported)
+            os.environ.setdefault("RAY_AUTH_MODE", "disabled")
         self.ray = import_ray()  # now, so that a missing ray is refused before anything is written
         self.address, self.cpus, self.gpus, self.quiet = address, cpus, gpus, quiet
         self.task: Any = None
 
     def start(self) -> None:
-        ray, own = self.ray, {}
-        if self.address is None:  # a cluster of this command alone: no token file, no dashboard
-            os.environ.setdefault("RAY_AUTH_MODE", "disabled")
-            own = {"include_dashboard": False}
+        ray = self.ray
+        own = {"include_dashboard": False} if self.address is None else {}  # a cluster of its own needs no dashboard
         try:
             ray.init(address=self.address, log_to_driver=False, logging_level="ERROR" if self.quiet else "WARNING",
                      **own)

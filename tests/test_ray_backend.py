@@ -2,6 +2,7 @@
 where ray is installed, a real two-node Ray cluster on 127.0.0.1 (its results equal the local backend's) and a Ray
 worker killed mid-run (its run resumes from its last checkpoint, nothing lost or duplicated)."""
 
+import importlib.util
 import json
 import os
 import shutil
@@ -102,7 +103,12 @@ def free_port() -> int:
 def ray_cluster():
     """A head node and a worker node of one CPU each, started with `ray start` (a temp dir for Ray's files and the
     home folder, no auth token) and stopped at the end; yields the head's address and the environment."""
-    ray = pytest.importorskip("ray")
+    if importlib.util.find_spec("ray") is None:
+        pytest.skip("ray is not installed (the ray extra)")
+    patch = pytest.MonkeyPatch()
+    patch.setenv("RAY_AUTH_MODE", "disabled")  # before ray is imported, which reads it; the bench's driver is here
+    import ray
+
     temp = Path(tempfile.mkdtemp(prefix="ray", dir="/tmp"))  # short: Ray's socket paths must stay under 108 bytes
     # the Ray workers import midas from this checkout, and Ray's files (a home folder too) go to the temp dir
     env = dict(os.environ, RAY_AUTH_MODE="disabled", HOME=str(temp / "home"), OMP_NUM_THREADS="1",
@@ -110,12 +116,10 @@ def ray_cluster():
     (temp / "home").mkdir()
     ray_cli, address = str(Path(sys.executable).parent / "ray"), f"127.0.0.1:{free_port()}"
     common = ["--num-cpus=1", "--node-ip-address=127.0.0.1", "--disable-usage-stats"]
-    patch = pytest.MonkeyPatch()
     try:
         subprocess.run([ray_cli, "start", "--head", f"--port={address.split(':')[1]}", f"--temp-dir={temp}",
                         "--include-dashboard=false", *common], env=env, check=True, capture_output=True)
         subprocess.run([ray_cli, "start", f"--address={address}", *common], env=env, check=True, capture_output=True)
-        patch.setenv("RAY_AUTH_MODE", "disabled")  # the bench's driver runs in this process
         ray.init(address=address, logging_level="ERROR")
         nodes = [node for node in ray.nodes() if node["Alive"]]
         ray.shutdown()
@@ -134,12 +138,12 @@ def bench_argv(out, runs, base, methods, tasks=TASKS):
 
 
 def outcome(runs: Path) -> dict[str, dict]:
-    """Every final evaluation under ``runs`` by its path, without what differs between two runs of it."""
+    """Every final evaluation under ``runs`` by its path, without what differs between two runs of it (timing,
+    provenance, and the runs folder in the paths it names)."""
     found = {}
     for path in sorted([*runs.rglob("*.eval.json"), *runs.rglob("final_eval.json")]):
-        data = json.loads(path.read_text())
-        found[str(path.relative_to(runs))] = {k: v for k, v in data.items()
-                                              if k not in ("seconds", "provenance", "policy", "json")}
+        data = json.loads(path.read_text().replace(str(runs), "RUNS"))
+        found[str(path.relative_to(runs))] = {k: v for k, v in data.items() if k not in ("seconds", "provenance")}
     return found
 
 
