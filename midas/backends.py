@@ -131,6 +131,9 @@ class RayBackend:
             ray.init(address=self.address, log_to_driver=False, logging_level="ERROR" if self.quiet else "WARNING",
                      **own)
         except Exception as error:  # ConnectionError, and Ray's own errors: an address that holds no cluster
+            if self.address is None:
+                raise MidasError(f"Cannot start a local Ray cluster ({reason(error)}): expected ray to run on this"
+                                 " machine, or --address of a running cluster.") from None
             raise MidasError(f"Cannot reach a Ray cluster at --address {self.address} ({reason(error)}): expected"
                              " the address that `ray start --head` printed (HOST:PORT) or 'auto'.") from None
         self.task = ray.remote(_ray_task).options(num_cpus=self.cpus, num_gpus=self.gpus,

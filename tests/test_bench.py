@@ -59,10 +59,12 @@ def test_a_run_folder_in_use_fails_the_bench_with_the_childs_sentence(tmp_path, 
     shutil.copytree(door_unlock_demos, cell / "demos")  # the shared demos and Stage I, as an earlier bench made them
     shutil.copytree(tiny_stage1, cell / "stage1")
     with run_lock(cell / "midas", "test"):  # another bench's midas rl on this cell
-        assert main(bench_argv(out, runs, tiny_base, "midas")) == 2
+        assert main(bench_argv(out, runs, tiny_base, "midas,midas-no-exploration")) == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "failed (exit 2: midas rl: error: Run folder " in err
     assert f"is in use by midas test (PID {os.getpid()}, started " in err
+    # the failure did not stop the run after it: that one finished and is in the table written before the error
+    assert [r["method"] for r in json.loads((out / "results.json").read_text())["runs"]] == ["midas-no-exploration"]
 
 
 @pytest.mark.parametrize("args, message", [

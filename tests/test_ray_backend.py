@@ -221,3 +221,20 @@ def test_a_ray_worker_killed_mid_run_is_retried_and_its_run_resumes(ray_cluster,
         outcome(local_bench / "runs")["door-unlock/s0/midas/final_eval.json"]
     records = json.loads((out / "results.json").read_text())["runs"]
     assert [(r["task"], r["method"], r["seed"]) for r in records] == [("door-unlock", "midas", 0)]
+
+
+def test_a_run_that_fails_on_a_ray_worker_is_reported_with_its_sentence(ray_cluster, local_bench, tiny_base, tmp_path,
+                                                                        capsys):
+    from midas.locks import run_lock
+
+    address, _ = ray_cluster
+    out, runs = tmp_path / "results", tmp_path / "runs"
+    cell = runs / "door-unlock" / "s0"
+    for made in ("demos", "stage1"):  # the shared demos and Stage I, as an earlier bench made them
+        shutil.copytree(local_bench / "runs" / "door-unlock" / "s0" / made, cell / made)
+    with run_lock(cell / "midas", "test"):  # another bench's midas rl on this cell: the child is refused
+        assert main([*bench_argv(out, runs, tiny_base, "midas", tasks="door-unlock"), "--backend", "ray",
+                     "--address", address]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "failed (exit 2: midas rl: error: Run folder " in err
+    assert f"is in use by midas test (PID {os.getpid()}, started " in err
