@@ -133,8 +133,9 @@ class BenchConfig:
 def validate(config: BenchConfig) -> BenchConfig:
     """Resolve names and check every input before anything is written."""
     from midas.config import apply_overrides, get_preset
-    from midas.envs.resets import parse_reset
-    from midas.envs.tasks import resolve_tasks
+    from midas.envs.registry import env_spec, find_task, resolve_tasks, with_task_family
+    from midas.inputs import check_fits
+    from midas.policies.folders import policy_meta
 
     unknown = [m for m in config.methods if m not in METHODS]
     if unknown:
@@ -144,8 +145,13 @@ def validate(config: BenchConfig) -> BenchConfig:
     config.tasks = resolve_tasks(",".join(config.tasks))
     for name in config.methods:
         apply_overrides(get_preset(config.preset), [*config.overrides, *METHODS[name].overrides])
+    env = apply_overrides(get_preset(config.preset), config.overrides).env
+    base = policy_meta(config.base).get("config")  # every method sits on the base: refuse one of another family now
     for task in config.tasks:
-        parse_reset(config.reset, task)
+        find_task(task)[0].parse_reset(config.reset, task)
+        if isinstance(base, dict):
+            check_fits(f"--base {config.base or 'the shipped generalist'}", base.get("state_dim"),
+                       (base.get("chunk_size"), base.get("action_dim")), task, env_spec(with_task_family(env, task)))
     if config.num_demos < 1 or config.workers < 1 or config.episodes < 1:
         raise MidasError("--num-demos, --workers and --episodes must be positive integers.")
     ensure_writable_dir(config.out)

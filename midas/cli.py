@@ -67,12 +67,10 @@ def cmd_demos(args: DemosArgs) -> int:
     from midas.config import EnvConfig
     from midas.data.episodes import write_episodes
     from midas.envs.experts import collect_demonstrations
-    from midas.envs.registry import make_env
-    from midas.envs.resets import parse_reset
-    from midas.envs.tasks import get_task
+    from midas.envs.registry import find_task, make_env
     from midas.io import ensure_writable_dir
 
-    task = get_task(args.task)
+    family, task = find_task(args.task)  # the task name picks the family
     if not 0 <= args.seed < 2**32:
         raise MidasError(f"--seed is {args.seed}: expected an integer from 0 to 2**32 - 1.")
     if args.num <= 0:
@@ -81,14 +79,16 @@ def cmd_demos(args: DemosArgs) -> int:
     if out.exists() and not args.overwrite:  # fail before collecting; write_episodes checks again when it writes
         raise MidasError(f"Output folder {str(out)!r} already exists: expected a new path (or pass --overwrite).")
     ensure_writable_dir(out.parent)
-    reset = parse_reset(args.reset, task.name)
-    env = make_env(task.name, reset, EnvConfig(max_episode_steps=args.max_steps), seed=args.seed)
+    reset_spec = args.reset or family.demo_reset
+    reset = family.parse_reset(reset_spec, task.name)
+    env = make_env(task.name, reset, EnvConfig(max_episode_steps=args.max_steps, family=family.name), seed=args.seed)
     start = time.time()
     with tqdm(total=args.num, desc=f"demos {task.name}", unit="demo", disable=args.quiet) as bar:
         result = collect_demonstrations(env, args.num, args.seed, args.max_tries, progress=bar)
     env.close()
     write_episodes(out, result.episodes, overwrite=args.overwrite,
-                   extra_info={"collection": {"task": task.name, "num": args.num, "seed": args.seed, "reset": args.reset,
+                   extra_info={"collection": {"task": task.name, "num": args.num, "seed": args.seed,
+                                              "reset": reset_spec,
                                               "attempts": result.attempts, "failures": result.failures}})
     print(f"kept {len(result.episodes)} successful demonstration(s) of {task.name} out of {result.attempts} tries"
           f" ({result.failures} failed and discarded) in {time.time() - start:.1f} s")
@@ -202,22 +202,30 @@ def cmd_bc(args: BcArgs) -> int:
     import dataclasses
 
     from midas.data.episodes import read_episodes
-    from midas.envs.tasks import get_task
-    from midas.inputs import GENERALIST_TYPE, as_json, check_base, check_demos, demos_fingerprint, policy_fingerprint
+    from midas.envs.registry import env_spec, find_task
+    from midas.inputs import (GENERALIST_TYPE, as_json, check_base, check_demos, check_fits, demos_fingerprint,
+                              policy_fingerprint)
     from midas.io import atomic_write_json
     from midas.locks import run_lock
+    from midas.policies.generalist.model import GeneralistConfig
 
-    task = get_task(args.task)
+    _, task = find_task(args.task)
     episodes = read_episodes(args.demos)
     check_demos(episodes, task.name, args.demos, successes=False)
     if args.num_demos is not None:
         if not 1 <= args.num_demos <= len(episodes):
             raise MidasError(f"--num-demos is {args.num_demos}: expected 1 to {len(episodes)} (the demos in {args.demos!r}).")
         episodes = episodes[:args.num_demos]
-    stage1 = _config(args.preset, args.set).stage1
-    stage1 = dataclasses.replace(stage1, train=_override(stage1.train, steps=args.steps, peak_lr=args.lr))
-    if not args.from_scratch:
-        check_base(args.base, task.name, kind=GENERALIST_TYPE)
+    config = _config(args.preset, args.set, task.name)
+    stage1 = dataclasses.replace(config.stage1, train=_override(config.stage1.train, steps=args.steps, peak_lr=args.lr))
+    if args.from_scratch:  # the generalist's architecture, whose state tokens are Meta-World's
+        scratch = GeneralistConfig()
+        check_fits("--from-scratch (the generalist's architecture)", scratch.state_dim,
+                   (scratch.chunk_size, scratch.action_dim), task.name, env_spec(config.env))
+    else:
+        base = check_base(args.base, task.name, kind=GENERALIST_TYPE).get("config", {})
+        check_fits(f"--base {args.base or 'the shipped generalist'}", base.get("state_dim"),
+                   (base.get("chunk_size"), base.get("action_dim")), task.name, env_spec(config.env))
     out = Path(args.out)
     record = as_json({"run": "bc", "task": task.name, "demos": args.demos, "num_demos": len(episodes),
                       "demo_seeds": [ep.seed for ep in episodes], "demos_sha256": demos_fingerprint(episodes),
@@ -243,19 +251,36 @@ def cmd_bc(args: BcArgs) -> int:
 
 
 # -- midas rl / midas adapt -------------------------------------------------------------------------------------------
-def _config(preset: str, overrides: list[str] | None):
-    from midas.config import apply_overrides, get_preset
+def _config(preset: str, overrides: list[str] | None, task: str | None = None):
+    """The preset with the --set values; with ``task``, its env family is the task's (``--set env.family``, when
+    given, must agree)."""
+    import dataclasses
 
-    return apply_overrides(get_preset(preset), overrides or [])
+    from midas.config import apply_overrides, get_preset
+    from midas.envs.registry import with_task_family
+
+    config = apply_overrides(get_preset(preset), overrides or [])
+    if task is None:
+        return config
+    family_given = any(item.partition("=")[0].strip() == "env.family" for item in overrides or [])
+    return dataclasses.replace(config, env=with_task_family(config.env, task, family_given))
+
+
+def _check_policy_fits(policy, what: str, task: str, config) -> None:
+    from midas.envs.registry import env_spec
+    from midas.inputs import check_fits, policy_shapes
+
+    check_fits(what, *policy_shapes(policy), task, env_spec(config.env))
 
 
 def _stage2(run_dir: Path, policy, task: str, episodes, reset_spec: str, config, seed: int, quiet: bool,
             provenance: dict, tensorboard: bool) -> dict:
     from midas.algos.online import Stage2Run
-    from midas.envs.resets import parse_reset
+    from midas.envs.registry import get_family
 
-    run = Stage2Run(policy, task, parse_reset(reset_spec, task), episodes, config, run_dir, seed, quiet=quiet,
-                    provenance=provenance, tensorboard=tensorboard)
+    reset = get_family(config.env).parse_reset(reset_spec, task)
+    run = Stage2Run(policy, task, reset, episodes, config, run_dir, seed, quiet=quiet, provenance=provenance,
+                    tensorboard=tensorboard)
     return run.train()
 
 
@@ -301,12 +326,12 @@ def _resume_args(args: RunInputs, command: str) -> None:
     if missing:
         raise MidasError(f"--{missing[0]} is required (or --resume RUN_DIR).")
     _check_new_folder(Path(args.out))
-    from midas.envs.resets import parse_reset
-    from midas.envs.tasks import get_task
+    from midas.envs.registry import find_task
 
-    args.task = get_task(args.task).name
-    _config(args.preset, args.set)  # bad presets, overrides and resets fail before anything is written
-    parse_reset(args.reset, args.task)
+    family, task = find_task(args.task)
+    args.task = task.name
+    _config(args.preset, args.set, args.task)  # bad presets, overrides and resets fail before anything is written
+    family.parse_reset(args.reset, args.task)
 
 
 def _start_run(args: RunInputs, command: str, inputs: dict) -> None:
@@ -369,14 +394,17 @@ def cmd_rl(args: RlArgs) -> int:
     episodes = _read_demos(args)
     check_base(args.base, args.task)
     policy = load_policy(args.base)
-    check_stage2(policy, _config(args.preset, args.set))
+    config = _config(args.preset, args.set, args.task)
+    _check_policy_fits(policy, f"--base {args.base or 'the shipped generalist'}", args.task, config)
+    check_stage2(policy, config)
     inputs = {"demos_sha256": demos_fingerprint(episodes), "base_sha256": policy_fingerprint(args.base)}
     with run_lock(Path(args.out), "rl"):
         _start_run(args, "rl", inputs)
         if args.online_env_steps is not None:
             _extend_run(args)
-        result = _stage2(Path(args.out), policy, args.task, episodes, args.reset, _config(args.preset, args.set),
-                         args.seed, args.quiet, args.provenance, args.tensorboard)
+        config = _config(args.preset, args.set, args.task)  # again: a new online budget is in --set now
+        result = _stage2(Path(args.out), policy, args.task, episodes, args.reset, config, args.seed, args.quiet,
+                         args.provenance, args.tensorboard)
     print(f"{args.task}: Stage II success {100 * result['success_rate']:.1f} % over {result['episodes']} episodes"
           f" (95 % CI {100 * result['ci95'][0]:.1f}-{100 * result['ci95'][1]:.1f}); run folder {args.out}")
     return 0
@@ -389,8 +417,7 @@ def cmd_adapt(args: AdaptArgs) -> int:
     from midas.algos.online import check_stage2
     from midas.data.episodes import read_episodes, write_episodes
     from midas.envs.experts import collect_demonstrations
-    from midas.envs.registry import make_env
-    from midas.envs.resets import parse_reset
+    from midas.envs.registry import get_family, make_env
     from midas.evaluation import EVAL_SEED_OFFSET, evaluate
     from midas.inputs import GENERALIST_TYPE, check_base, demos_fingerprint, policy_fingerprint
     from midas.io import atomic_write_json
@@ -400,14 +427,16 @@ def cmd_adapt(args: AdaptArgs) -> int:
 
     _resume_args(args, "adapt")
     out = Path(args.out)
-    config = _config(args.preset, args.set)
-    reset = parse_reset(args.reset, args.task)
+    config = _config(args.preset, args.set, args.task)
+    reset = get_family(config.env).parse_reset(args.reset, args.task)
     collect = str(args.demos).isdigit()
     if collect and int(args.demos) < 1:
         raise MidasError(f"--demos is {args.demos}: expected K >= 1 demonstrations to collect, or a dataset folder.")
     given = None if collect else _read_demos(args)  # demonstrations of another task fail here, not after Stage I
     check_base(args.base, args.task, kind=GENERALIST_TYPE)
-    check_stage2(load_policy(args.base), config)  # Stage I keeps the generalist's embedding and chunk shape
+    base = load_policy(args.base)
+    _check_policy_fits(base, f"--base {args.base or 'the shipped generalist'}", args.task, config)
+    check_stage2(base, config)  # Stage I keeps the generalist's embedding and chunk shape
     inputs = {"demos_sha256": None if collect else demos_fingerprint(given), "base_sha256": policy_fingerprint(args.base)}
     from midas.algos.stage1 import train_stage1  # peft: seconds to import, after the checks
 
@@ -450,7 +479,7 @@ def cmd_adapt(args: AdaptArgs) -> int:
 
 def cmd_filtered_bc(args: FilteredBcArgs) -> int:
     from midas.algos.filtered_bc import FilteredBCRun, check_filtered_bc
-    from midas.envs.resets import parse_reset
+    from midas.envs.registry import get_family
     from midas.inputs import STAGE1_TYPE, check_base, demos_fingerprint, policy_fingerprint
     from midas.locks import run_lock
     from midas.policies.loading import load_policy
@@ -460,14 +489,16 @@ def cmd_filtered_bc(args: FilteredBcArgs) -> int:
     _resume_args(args, "filtered-bc")
     episodes = _read_demos(args)
     check_base(args.base, args.task, kind=STAGE1_TYPE)
-    load_policy(args.base)  # its base checkpoint and adapters load, before anything is written
-    config = _config(args.preset, args.set)
+    config = _config(args.preset, args.set, args.task)
+    base = load_policy(args.base)  # its base checkpoint and adapters load, before anything is written
+    _check_policy_fits(base, f"--base {args.base}", args.task, config)
     check_filtered_bc(config)
     inputs = {"demos_sha256": demos_fingerprint(episodes), "base_sha256": policy_fingerprint(args.base)}
     with run_lock(Path(args.out), "filtered-bc"):
         _start_run(args, "filtered-bc", inputs)
-        run = FilteredBCRun(args.base, args.task, parse_reset(args.reset, args.task), episodes, config, Path(args.out),
-                            args.seed, quiet=args.quiet, provenance=args.provenance, tensorboard=args.tensorboard)
+        reset = get_family(config.env).parse_reset(args.reset, args.task)
+        run = FilteredBCRun(args.base, args.task, reset, episodes, config, Path(args.out), args.seed, quiet=args.quiet,
+                            provenance=args.provenance, tensorboard=args.tensorboard)
         result = run.train()
     print(f"{args.task}: Filtered BC success {100 * result['success_rate']:.1f} % over {result['episodes']} episodes"
           f" (95 % CI {100 * result['ci95'][0]:.1f}-{100 * result['ci95'][1]:.1f}); run folder {args.out}")
@@ -516,17 +547,22 @@ def cmd_eval(args: EvalArgs) -> int:
     import contextlib
 
     from midas.config import EnvConfig
+    from midas.envs.registry import env_spec, find_task
     from midas.evaluation import evaluate
+    from midas.inputs import check_fits, policy_shapes
     from midas.io import atomic_write_json
     from midas.locks import is_run_folder, run_lock
     from midas.policies.loading import load_policy
     from midas.provenance import finish
 
     policy = load_policy(args.policy)
-    env_config = EnvConfig(chunk_size=policy.chunk_size, max_episode_steps=args.max_steps)
+    family, task = find_task(args.task)  # the task name picks the family
+    env_config = EnvConfig(chunk_size=policy.chunk_size, max_episode_steps=args.max_steps, family=family.name)
+    check_fits(f"--policy {args.policy or 'the shipped generalist'}", *policy_shapes(policy), task.name,
+               env_spec(env_config))
     into_run = args.json is not None and is_run_folder(Path(args.json).parent)
     with run_lock(Path(args.json).parent, "eval") if into_run else contextlib.nullcontext():
-        result = evaluate(policy, args.task, args.episodes, args.reset, args.seed, env_config,
+        result = evaluate(policy, task.name, args.episodes, args.reset, args.seed, env_config,
                           instruction=args.instruction, num_envs=args.num_envs, quiet=args.quiet)
         data = result.to_dict() | {"policy": args.policy or "default", "max_steps": args.max_steps,
                                    "num_envs": args.num_envs, "provenance": finish(args.provenance)}

@@ -50,7 +50,8 @@ class Overrides:
 @dataclass(kw_only=True)
 class Reset:
     reset: str = DEFAULT_RESET
-    """reset distribution of demos, training and evaluation: full, fixed[:V] or near:R[:V]"""
+    """reset distribution of demos, training and evaluation: Meta-World full, fixed[:V] or near:R[:V]; LIBERO full
+    or fixed[:I]"""
 
 
 @dataclass(kw_only=True)
@@ -91,13 +92,14 @@ class DemosArgs(Quiet, Command):
 
     name: ClassVar[str] = "demos"
     task: str
-    """Meta-World task name, e.g. door-lock"""
+    """task name, e.g. door-lock (Meta-World) or libero-10-3 (LIBERO); the name picks the env family"""
     num: int = 1
     """K: successful demonstrations to keep"""
     seed: int = 0
     """seed of the reset configurations"""
-    reset: str = "near:0.02"
-    """reset distribution: full, fixed[:V] or near:R[:V] (R metres around Meta-World variation V)"""
+    reset: str | None = None
+    """reset distribution (default: the family's, near:0.02 for Meta-World, full for LIBERO): Meta-World full,
+    fixed[:V] or near:R[:V] (R metres around variation V); LIBERO full or fixed[:I] (canonical init state I)"""
     out: str
     """output dataset folder (LeRobot v3.0 layout); must not exist yet"""
     max_tries: int | None = None
@@ -146,7 +148,7 @@ class BcArgs(TensorBoard, RecordsProvenance, Quiet, Seed, Overrides, Preset, Com
 
     name: ClassVar[str] = "bc"
     task: str
-    """Meta-World task the demonstrations show"""
+    """task the demonstrations show (Meta-World or LIBERO: the name picks the env family)"""
     demos: str
     """demonstration dataset (from midas demos)"""
     num_demos: int | None = None
@@ -172,11 +174,11 @@ class EvalArgs(RecordsProvenance, Quiet, Command):
     """policy folder, or the run folder of a finished midas pretrain, bc, rl, adapt or filtered-bc (a Stage II run
     acts as its final evaluation did); default: the shipped generalist"""
     task: str
-    """Meta-World task name"""
+    """task name, Meta-World or LIBERO (the name picks the env family)"""
     episodes: int = 50
     """evaluation episodes"""
     reset: str = "full"
-    """full, fixed[:V] or near:R[:V]"""
+    """Meta-World full, fixed[:V] or near:R[:V]; LIBERO full or fixed[:I]"""
     seed: int = 1000
     """seed of the resets and flow noise (the protocol's run seed + 1000: never the demonstrations' resets)"""
     instruction: str | None = None
@@ -192,7 +194,7 @@ class EvalArgs(RecordsProvenance, Quiet, Command):
 @dataclass(kw_only=True)
 class RunFolder:
     task: str | None = None
-    """Meta-World task name (required unless --resume)"""
+    """task name, Meta-World or LIBERO (required unless --resume; the name picks the env family)"""
     base: str | None = None
     """pi_base^K: a midas bc run or policy folder"""
     demos: str | None = None
@@ -249,7 +251,7 @@ class BenchArgs(TensorBoard, Quiet, Overrides, Preset, Reset, Command):
 
     name: ClassVar[str] = "bench"
     tasks: str = "ML45-test"
-    """split or comma-separated tasks"""
+    """split (ML45-test, LIBERO-10, ...) or comma-separated tasks"""
     methods: str = "zero-shot,bc,midas"
     """comma-separated methods (listed above; README.md and docs/architecture.md say what each is)"""
     seeds: str = "3"

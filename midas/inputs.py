@@ -74,6 +74,25 @@ def check_base(base: str | Path | None, task: str, flag: str = "--base",
     return meta
 
 
+def policy_shapes(policy) -> tuple[int | None, tuple[int, int]]:
+    """A loaded policy's state size (None where it does not say) and chunk shape [C, A]; a Stage II policy's are
+    its frozen base's."""
+    inner = getattr(getattr(policy, "base", None), "policy", policy)
+    return getattr(getattr(inner, "config", None), "state_dim", None), tuple(policy.noise_shape)
+
+
+def check_fits(what: str, state_dim: int | None, chunk_shape: Sequence[int], task: str, spec: Any) -> None:
+    """Refuse a policy (``what``, in words) whose state size or chunk shape are not those of ``task``'s environments
+    (``spec``, the family's ``EnvSpec``): a Meta-World policy on a LIBERO task is one sentence, not a shape error deep
+    in a network."""
+    if (state_dim is None or state_dim == spec.state_dim) and tuple(chunk_shape) == spec.chunk_shape:
+        return
+    takes = f"takes {state_dim}-d states and " if state_dim is not None else ""
+    raise MidasError(f"{what} {takes}makes chunks of shape {tuple(chunk_shape)}: expected {spec.state_dim}-d states"
+                     f" and chunks of shape {spec.chunk_shape} for {task!r}, a task of the {spec.family} family (a"
+                     " policy trained on that family's tasks).")
+
+
 def check_resumed_inputs(run_dir: str | Path, saved: dict[str, Any], given: dict[str, Any],
                          names: dict[str, str]) -> None:
     """Refuse to continue a run from other inputs than those its run.json recorded (``saved``); a key recorded by

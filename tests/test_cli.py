@@ -21,7 +21,7 @@ def test_demos_end_to_end(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--task", "door-lok"], "Did you mean 'door-lock'"),
+    (["--task", "door-lok"], "did you mean 'door-lock'"),
     (["--task", "door-lock", "--num", "0"], "--num is 0"),
     (["--task", "door-lock", "--reset", "near"], "Bad reset spec"),
     (["--task", "door-lock", "--seed", "-1"], "--seed is -1"),
@@ -84,7 +84,7 @@ def test_bc_and_eval_end_to_end(tmp_path, tiny_base, capsys):
     (["bc", "--task", "door-unlock", "--demos", "{demos}", "--num-demos", "3", "--out", "{tmp}/bc"], "--num-demos is 3"),
     (["bc", "--task", "door-unlock", "--demos", "{tmp}/missing", "--out", "{tmp}/bc"], "missing"),
     (["eval", "--policy", "{tmp}/nothing", "--task", "door-unlock"], "No policy at"),
-    (["eval", "--policy", "{base}", "--task", "door-unlok"], "Did you mean"),
+    (["eval", "--policy", "{base}", "--task", "door-unlok"], "did you mean 'door-unlock'"),
 ])
 def test_bc_and_eval_bad_input(tmp_path, tiny_base, capsys, argv, message):
     demos = tmp_path / "demos"
@@ -95,6 +95,57 @@ def test_bc_and_eval_bad_input(tmp_path, tiny_base, capsys, argv, message):
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "bc").exists()
+
+
+@pytest.fixture(scope="module")
+def libero_demos(tmp_path_factory):
+    """A dataset claiming one demonstration of libero-10-0 (random 114-d states, 7-d actions): what the checks before
+    any LIBERO env is built see (no libero extra needed)."""
+    import numpy as np
+
+    from midas.data.episodes import Episode, write_episodes
+    from midas.envs.libero_tasks import get_task
+
+    rng = np.random.default_rng(0)
+    episode = Episode(task="libero-10-0", instruction=get_task("libero-10-0").instruction,
+                      states=rng.normal(size=(21, 114)), actions=rng.uniform(-1, 1, size=(20, 7)),
+                      successes=np.arange(20) == 19, source="scripted_expert")
+    folder = tmp_path_factory.mktemp("libero") / "demos"
+    write_episodes(folder, [episode])
+    return folder
+
+
+GENERALIST_ON_LIBERO = ("takes 39-d states and makes chunks of shape (10, 4): expected 114-d states and chunks of"
+                        " shape (10, 7) for 'libero-10-0', a task of the libero family")
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["demos", "--task", "libero-10-0", "--reset", "near:0.02", "--out", "{tmp}/out"], "is not a LIBERO reset"),
+    (["demos", "--task", "libero-10-10", "--out", "{tmp}/out"], "Unknown task 'libero-10-10': expected a Meta-World"),
+    (["bc", "--task", "libero-10-0", "--demos", "{demos}", "--out", "{tmp}/out"],
+     "--base the shipped generalist " + GENERALIST_ON_LIBERO),
+    (["bc", "--task", "libero-10-0", "--demos", "{demos}", "--from-scratch", "--out", "{tmp}/out"],
+     "--from-scratch (the generalist's architecture) " + GENERALIST_ON_LIBERO),
+    (["bc", "--task", "libero-10-0", "--demos", "{demos}", "--set", "env.family=metaworld", "--out", "{tmp}/out"],
+     "env.family is 'metaworld' but 'libero-10-0' is a task of the 'libero' family"),
+    (["eval", "--task", "libero-10-0", "--json", "{tmp}/out/eval.json"], "--policy the shipped generalist "
+     + GENERALIST_ON_LIBERO),
+    (["rl", "--task", "libero-10-0", "--demos", "{demos}", "--out", "{tmp}/out"],
+     "--base the shipped generalist " + GENERALIST_ON_LIBERO),
+    (["rl", "--task", "libero-10-0", "--demos", "{demos}", "--reset", "fixed:50", "--out", "{tmp}/out"],
+     "Reset 'fixed:50' is not a LIBERO reset"),
+    (["bench", "--tasks", "LIBERO-10", "--out", "{tmp}/out", "--runs", "{tmp}/out/runs"],
+     "--base the shipped generalist " + GENERALIST_ON_LIBERO),
+])
+def test_libero_tasks_reach_every_command_and_a_meta_world_policy_is_refused(tmp_path, libero_demos, capsys, argv,
+                                                                             message):
+    """The task name picks the LIBERO family in demos, bc, eval, rl and bench: its resets parse, and the shipped
+    (Meta-World) generalist is refused in one sentence before anything is written or any LIBERO env is built."""
+    argv = [a.format(demos=libero_demos, tmp=tmp_path) for a in argv]
+    assert main([*argv, "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()
 
 
 TINY_ADAPT = ["env.max_episode_steps=50", "replay.batch_size=8", "stage1.train.steps=5", "stage2.bottleneck_dim=8",

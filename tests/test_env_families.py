@@ -132,3 +132,44 @@ def test_the_learners_proprioceptive_state_is_the_familys(line_family):
     config = dataclasses.replace(get_preset("cpu"), env=line_family)
     config = dataclasses.replace(config, stage2=dataclasses.replace(config.stage2, proprio_state=True))
     assert proprio_state(config) == slice(0, 1) and proprio_dim(config) == 1
+
+
+# -- the task name picks the family -----------------------------------------------------------------------------------
+def test_a_task_name_picks_its_family():
+    assert [registry.find_task(name)[0].name for name in ("door-lock", "door-lock-v3", "libero-10-3",
+                                                          "KITCHEN_SCENE8_put_both_moka_pots_on_the_stove")] == [
+        "metaworld", "metaworld", "libero", "libero"]
+    assert registry.find_task("KITCHEN_SCENE8_put_both_moka_pots_on_the_stove")[1].name == "libero-10-8"
+    assert registry.resolve_tasks("ML45-test")[0] == "bin-picking"
+    assert registry.resolve_tasks("LIBERO-10") == [f"libero-10-{i}" for i in range(10)]
+    assert registry.resolve_tasks("door-lock, libero-object-2") == ["door-lock", "libero-object-2"]
+
+
+def test_a_name_no_family_has_is_one_sentence_naming_every_family():
+    with pytest.raises(MidasError) as error:
+        registry.find_task("libero-10-12")
+    message = str(error.value)
+    assert message.startswith("Unknown task 'libero-10-12': expected a Meta-World v3 task") and "libero-10-9" in message
+    assert "(did you mean 'libero-10-2', 'libero-10-1'" in message and ". " not in message and message.endswith(".")
+    with pytest.raises(MidasError, match=r"^Unknown task 'door-lok'.*did you mean 'door-lock'"):
+        registry.resolve_tasks("door-lock,door-lok")
+
+
+def test_the_config_takes_the_tasks_family_and_refuses_another_given_one():
+    assert registry.with_task_family(EnvConfig(), "libero-10-0").family == "libero"
+    assert registry.with_task_family(EnvConfig(family="libero"), "door-lock").family == "metaworld"  # not given
+    assert registry.with_task_family(EnvConfig(family="libero"), "libero-10-0", family_given=True).family == "libero"
+    with pytest.raises(MidasError, match=r"^env.family is 'metaworld' but 'libero-10-0' is a task of the 'libero'"):
+        registry.with_task_family(EnvConfig(), "libero-10-0", family_given=True)
+
+
+def test_the_policy_must_fit_the_tasks_family():
+    from midas.inputs import check_fits
+
+    check_fits("the policy", 114, (10, 7), "libero-10-0", env_spec(EnvConfig(family="libero")))
+    check_fits("the policy", None, (10, 4), "door-lock", env_spec(EnvConfig()))
+    with pytest.raises(MidasError) as error:
+        check_fits("--base the shipped generalist", 39, (10, 4), "libero-10-0", env_spec(EnvConfig(family="libero")))
+    assert str(error.value) == ("--base the shipped generalist takes 39-d states and makes chunks of shape (10, 4):"
+                                " expected 114-d states and chunks of shape (10, 7) for 'libero-10-0', a task of the"
+                                " libero family (a policy trained on that family's tasks).")

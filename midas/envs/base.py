@@ -10,7 +10,7 @@ through the registry (``midas.envs.registry.make_env``), never from a family's c
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
@@ -124,3 +124,10 @@ class EnvFamily:
     """A task by name (with ``name`` and ``instruction``), refusing unknown names in one sentence."""
     parse_reset: Callable[[str, str], Any]
     """A command-line reset spec (``full``, ...) for a task, as a reset distribution of this family."""
+    splits: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    """Named sets of its tasks (``ML45-test``, ``LIBERO-10``) that ``--tasks`` takes; together they hold every task,
+    so that a misspelt name can be matched against them."""
+    task_words: str = ""
+    """Its task names in words, for the error that names no family's task (``a LIBERO task (libero-10-0 ...)``)."""
+    demo_reset: str = "full"
+    """The reset ``midas demos`` collects from when none is given."""

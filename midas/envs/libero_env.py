@@ -40,7 +40,7 @@ import numpy as np
 from midas.config import EnvConfig
 from midas.envs.base import EnvFamily, EnvSpec, check_chunk, execute_chunk
 from midas.envs.libero_setup import INSTALL_HINT, prepare_libero
-from midas.envs.libero_tasks import InitStateReset, LiberoTask, get_task, parse_reset
+from midas.envs.libero_tasks import SPLITS, TASK_WORDS, InitStateReset, LiberoTask, get_task, parse_reset
 from midas.errors import MidasError, reason
 
 ACTION_DIM = 7
@@ -261,7 +261,8 @@ def libero_spec(config: EnvConfig) -> EnvSpec:
     return EnvSpec("libero", STATE_DIM, ACTION_DIM, config.chunk_size, (0, PROPRIO_DIM), parts=STATE_PARTS)
 
 
-LIBERO = EnvFamily("libero", make=ChunkedLiberoEnv, spec=libero_spec, get_task=get_task, parse_reset=parse_reset)
+LIBERO = EnvFamily("libero", make=ChunkedLiberoEnv, spec=libero_spec, get_task=get_task, parse_reset=parse_reset,
+                   splits=SPLITS, task_words=TASK_WORDS)
 """LIBERO (the LIBERO-Long suite) as an environment family (``midas.envs.registry``; ``env.family=libero``)."""
 
 

@@ -1,8 +1,11 @@
-"""The LIBERO-Long (``libero_10``) tasks and their reset distributions; importable without the libero extra.
+"""The LIBERO tasks midas runs and their reset distributions; importable without the libero extra.
 
-midas names a task ``libero-10-<i>``, with ``i`` LIBERO's task id in the suite's default order (0-9); LIBERO's own
-name (the BDDL file's stem) is accepted too. The instruction is the BDDL file's ``:language`` (the environment reads
-it from the file; tests/test_libero_env.py checks this table against it).
+Three of LIBERO's suites: LIBERO-Long (``libero_10``, the paper's benchmark) and LIBERO-Object and LIBERO-Spatial
+(``libero_object``, ``libero_spatial``: pick-and-place tasks a LIBERO generalist can be pretrained on, never on
+LIBERO-Long's). midas names a task ``libero-10-<i>``, ``libero-object-<i>`` or ``libero-spatial-<i>``, with ``i``
+LIBERO's task id in the suite's default order (0-9); LIBERO's own name (the BDDL file's stem) is accepted too. The
+instruction is the BDDL file's ``:language`` as LIBERO reads it (lower case; tests/test_libero_env.py checks this
+table against the environment's).
 
 A LIBERO episode starts from one of the task's 50 canonical initial states (LIBERO's ``.pruned_init`` files, the
 states its benchmark evaluates on). Reset specs: ``full`` (the default: an init state drawn by the env's seed),
@@ -19,7 +22,6 @@ import numpy as np
 
 from midas.errors import MidasError
 
-SUITE = "libero_10"
 NUM_INIT_STATES = 50
 
 # LIBERO's task name and the BDDL :language of each libero_10 task, in LIBERO's order (task order index 0).
@@ -43,6 +45,30 @@ _LIBERO_10 = (
     ("KITCHEN_SCENE6_put_the_yellow_and_white_mug_in_the_microwave_and_close_it",
      "put the yellow and white mug in the microwave and close it"),
 )
+# LIBERO-Object: one object of the floor scene into the basket; "pick the X and place it in the basket"
+_LIBERO_OBJECT = tuple(
+    (f"pick_up_the_{thing.replace(' ', '_')}_and_place_it_in_the_basket",
+     f"pick the {thing} and place it in the basket")
+    for thing in ("alphabet soup", "cream cheese", "salad dressing", "bbq sauce", "ketchup", "tomato sauce", "butter",
+                  "milk", "chocolate pudding", "orange juice"))
+# LIBERO-Spatial: one of two identical black bowls, told apart by where it stands, onto the plate
+_LIBERO_SPATIAL = tuple(
+    (f"pick_up_the_black_bowl_{where}_and_place_it_on_the_plate", f"pick the akita black bowl {words} and place it on"
+     " the plate")
+    for where, words in (
+        ("between_the_plate_and_the_ramekin", "between the plate and the ramekin"),
+        ("next_to_the_ramekin", "next to the ramekin"),
+        ("from_table_center", "from table center"),
+        ("on_the_cookie_box", "on the cookies box"),
+        ("in_the_top_drawer_of_the_wooden_cabinet", "in the top layer of the wooden cabinet"),
+        ("on_the_ramekin", "on the ramekin"),
+        ("next_to_the_cookie_box", "next to the cookies box"),
+        ("on_the_stove", "on the stove"),
+        ("next_to_the_plate", "next to the plate"),
+        ("on_the_wooden_cabinet", "on the wooden cabinet")))
+# midas's suite key -> LIBERO's suite folder and its tasks in LIBERO's order (task order index 0)
+_SUITES = {"10": ("libero_10", _LIBERO_10), "object": ("libero_object", _LIBERO_OBJECT),
+           "spatial": ("libero_spatial", _LIBERO_SPATIAL)}
 
 
 @dataclass(frozen=True)
@@ -69,10 +95,17 @@ class LiberoTask:
 
 
 TASKS: dict[str, LiberoTask] = {
-    f"libero-10-{i}": LiberoTask(f"libero-10-{i}", language, libero_name, SUITE, i)
-    for i, (libero_name, language) in enumerate(_LIBERO_10)
+    f"libero-{key}-{i}": LiberoTask(f"libero-{key}-{i}", language, libero_name, suite, i)
+    for key, (suite, tasks) in _SUITES.items() for i, (libero_name, language) in enumerate(tasks)
 }
-LIBERO_10 = tuple(TASKS)
+LIBERO_10 = tuple(name for name in TASKS if name.startswith("libero-10-"))
+LIBERO_OBJECT = tuple(name for name in TASKS if name.startswith("libero-object-"))
+LIBERO_SPATIAL = tuple(name for name in TASKS if name.startswith("libero-spatial-"))
+SPLITS: dict[str, tuple[str, ...]] = {"LIBERO-10": LIBERO_10, "LIBERO-Object": LIBERO_OBJECT,
+                                      "LIBERO-Spatial": LIBERO_SPATIAL}
+"""LIBERO's suites as midas names them (``--tasks LIBERO-10``)."""
+TASK_WORDS = ("a LIBERO task (libero-10-0 to libero-10-9 for LIBERO-Long, libero-object-0 to -9, libero-spatial-0 to"
+              " -9, or a task's LIBERO name)")
 _BY_LIBERO_NAME = {task.libero_name.lower(): task for task in TASKS.values()}
 
 
@@ -84,8 +117,9 @@ def get_task(name: str) -> LiberoTask:
         return task
     close = difflib.get_close_matches(key, list(TASKS) + [t.libero_name for t in TASKS.values()], n=2, cutoff=0.6)
     hint = f" (did you mean {' or '.join(repr(c) for c in close)}?)" if close else ""
-    raise MidasError(f"Unknown LIBERO task {name!r}: expected libero-10-0 to libero-10-9 (LIBERO-Long, LIBERO's task"
-                     f" order) or a LIBERO-Long task's LIBERO name{hint}.")
+    raise MidasError(f"Unknown LIBERO task {name!r}: expected libero-10-0 to libero-10-9 (LIBERO-Long),"
+                     f" libero-object-0 to -9, libero-spatial-0 to -9 (LIBERO's task order) or a task's LIBERO"
+                     f" name{hint}.")
 
 
 @dataclass(frozen=True)

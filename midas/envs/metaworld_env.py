@@ -17,7 +17,7 @@ import numpy as np
 from midas.config import EnvConfig
 from midas.envs.base import EnvFamily, EnvSpec, check_chunk, execute_chunk
 from midas.envs.resets import ResetDistribution, parse_reset, task_variation
-from midas.envs.tasks import TaskSpec, get_task
+from midas.envs.tasks import SPLITS, TaskSpec, get_task
 from midas.errors import MidasError
 
 STATE_DIM = 39
@@ -243,5 +243,7 @@ def metaworld_spec(config: EnvConfig) -> EnvSpec:
 
 
 METAWORLD = EnvFamily("metaworld", make=ChunkedMetaWorldEnv, spec=metaworld_spec, get_task=get_task,
-                      parse_reset=parse_reset)
+                      parse_reset=parse_reset, splits=SPLITS,
+                      task_words="a Meta-World v3 task (door-lock, ...: `midas envs` lists the 50)",
+                      demo_reset="near:0.02")
 """Meta-World v3 as the first environment family (``midas.envs.registry``)."""

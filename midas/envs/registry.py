@@ -8,6 +8,8 @@ registers itself with :func:`register_family`.
 
 from __future__ import annotations
 
+import dataclasses
+import difflib
 from typing import Any
 
 import numpy as np
@@ -34,6 +36,50 @@ def get_family(config: EnvConfig | str | None = None) -> EnvFamily:
         raise MidasError(f"env.family is {name!r}: expected one of {sorted(FAMILIES)} (the registered environment"
                          " families).")
     return FAMILIES[name]
+
+
+def find_task(name: str) -> tuple[EnvFamily, Any]:
+    """The family whose tasks include ``name``, and the task (``door-lock``: Meta-World's; ``libero-10-3``:
+    LIBERO's); a name no family has is refused in one sentence that says what each family's names look like."""
+    found = []
+    for family in FAMILIES.values():
+        try:
+            found.append((family, family.get_task(name)))
+        except MidasError:
+            continue
+    if len(found) == 1:
+        return found[0]
+    if found:
+        raise MidasError(f"Task {name!r} is a task of several environment families ({[f.name for f, _ in found]}):"
+                         " expected a name only one family has.")
+    words = [f.task_words or f"a task of the {f.name} family" for f in FAMILIES.values()]
+    names = sorted({task for f in FAMILIES.values() for tasks in f.splits.values() for task in tasks})
+    close = difflib.get_close_matches(name.strip(), names, n=3, cutoff=0.6)
+    hint = f" (did you mean {', '.join(repr(c) for c in close)}?)" if close else ""
+    raise MidasError(f"Unknown task {name!r}: expected {' or '.join(words)}{hint}.")
+
+
+def resolve_tasks(spec: str) -> list[str]:
+    """A split of any family (``ML45-test``, ``LIBERO-10``) or comma-separated task names, as the tasks' names."""
+    for family in FAMILIES.values():
+        if spec in family.splits:
+            return list(family.splits[spec])
+    names = [part for part in (p.strip() for p in spec.split(",")) if part]
+    if not names:
+        splits = [split for family in FAMILIES.values() for split in family.splits]
+        raise MidasError(f"Empty task list {spec!r}: expected a split ({', '.join(splits)}) or comma-separated task"
+                         " names.")
+    return [find_task(name)[1].name for name in names]
+
+
+def with_task_family(config: EnvConfig, task: str, family_given: bool = False) -> EnvConfig:
+    """``config`` with ``family`` set to ``task``'s (the task name picks the family); with ``family_given`` (the
+    user set ``env.family``), a family other than the task's is refused."""
+    family, _ = find_task(task)
+    if family_given and config.family != family.name:
+        raise MidasError(f"env.family is {config.family!r} but {task!r} is a task of the {family.name!r} family:"
+                         f" expected env.family={family.name} or none (the task picks its family).")
+    return dataclasses.replace(config, family=family.name)
 
 
 def env_spec(config: EnvConfig | None = None) -> EnvSpec:
