@@ -1,10 +1,13 @@
-"""Success of the LIBERO-Long scripted demonstrators on each task's 50 canonical init states.
+"""Success of the LIBERO scripted demonstrators on each task's 50 canonical init states.
 
 Run (with the libero extra):  python benchmarks/libero_demos.py --out results/libero
+(LIBERO-Long, into OUT/demos.md), and for the pretraining suites:
+python benchmarks/libero_demos.py --tasks LIBERO-Object,LIBERO-Spatial --table pretrain_demos.md --out results/libero
 Each episode resets to init state i (fixtures placed with seed i) and runs the task's script closed-loop through the
 chunked env's primitive steps, 500 at most, ending at LIBERO's check_success: what ``collect_demonstrations`` sees
 before it discards failures. Episodes are appended to ``OUT/demos/<task>.jsonl`` as they finish, so a second run
-continues where one stopped; ``OUT/demos.md`` is rewritten after every task. ``--save-demos DIR`` also writes each
+continues where one stopped; ``OUT/<table>`` (the rows: every task of the suites asked for) is rewritten after every
+task. ``--save-demos DIR`` also writes each
 task's successful episodes as a dataset (``DIR/<task>``, the format ``midas demos`` writes).
 """
 
@@ -20,11 +23,14 @@ from pathlib import Path
 from midas.config import EnvConfig
 from midas.envs.experts import make_expert, run_expert_episode
 from midas.envs.libero_experts import SCRIPTS
-from midas.envs.libero_tasks import LIBERO_10, NUM_INIT_STATES, TASKS, parse_reset
-from midas.envs.registry import make_env
+from midas.envs.libero_tasks import LIBERO_10, NUM_INIT_STATES, SPLITS, TASKS, parse_reset
+from midas.envs.registry import make_env, resolve_tasks
 from midas.io import atomic_write_text
 
-TARGET = 0.9  # issue 19: every LIBERO-10 task >= 90 % on its init states
+
+def target(task: str) -> float:
+    """Issue 19: every LIBERO-10 task >= 90 % on its init states, the pretraining tasks >= 80 % each."""
+    return 0.9 if task in LIBERO_10 else 0.8
 
 
 def parse_range(spec: str) -> list[int]:
@@ -63,9 +69,10 @@ def run_task(task: str, init_states: list[int], log: Path, save_demos: Path | No
     return done
 
 
-def table(results: dict[str, list[dict]], command: str, init_states: list[int]) -> str:
+def table(results: dict[str, list[dict]], rows: list[str], command: str, init_states: list[int]) -> str:
+    suites = [name for name, tasks in SPLITS.items() if set(tasks) & set(rows)]
     lines = [
-        "# LIBERO-Long scripted demonstrators: success on the canonical init states",
+        f"# LIBERO scripted demonstrators ({', '.join(suites)}): success on the canonical init states",
         "",
         f"Command: `{command}`  ",
         f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores shared with other jobs"
@@ -74,12 +81,13 @@ def table(results: dict[str, list[dict]], command: str, init_states: list[int]) 
         f"Init states {init_states[0]}-{init_states[-1]} of each task's {NUM_INIT_STATES} (LIBERO's .pruned_init),"
         " fixtures placed with the init state's index as seed; every episode counted; success = LIBERO's"
         " check_success within 500 primitive steps (the episode ends there). Steps: mean over successes. CPU s: mean"
-        " process time per episode (the wall-clock here depended on other jobs).",
+        " process time per episode (the wall-clock here depended on other jobs). Target: >= 90 % for a LIBERO-10"
+        " task, >= 80 % for a pretraining task (issue 19).",
         "",
-        "| task | instruction | script | success | % | >= 90 % | mean steps | CPU s / episode |",
+        "| task | instruction | script | success | % | on target | mean steps | CPU s / episode |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for task in LIBERO_10:
+    for task in rows:
         words = TASKS[task].instruction
         records = results.get(task, [])
         if task not in SCRIPTS:
@@ -93,29 +101,34 @@ def table(results: dict[str, list[dict]], command: str, init_states: list[int]) 
         steps = sum(r["steps"] for r in wins) / len(wins) if wins else float("nan")
         cpu = sum(r["cpu_s"] for r in records) / len(records)
         lines.append(f"| {task} | {words} | {SCRIPTS[task].__name__} | {len(wins)}/{len(records)} | {100 * rate:.0f}"
-                     f" | {'yes' if rate >= TARGET else 'no'} | {steps:.0f} | {cpu:.1f} |")
+                     f" | {'yes' if rate >= target(task) else 'no'} | {steps:.0f} | {cpu:.1f} |")
     return "\n".join(lines) + "\n"
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--tasks", default=",".join(t for t in LIBERO_10 if t in SCRIPTS))
+    parser.add_argument("--tasks", default="LIBERO-10", help="a LIBERO suite (LIBERO-10, LIBERO-Object,"
+                        " LIBERO-Spatial) or comma-separated tasks and suites")
     parser.add_argument("--init-states", default=f"0-{NUM_INIT_STATES - 1}")
     parser.add_argument("--out", default="results/libero")
+    parser.add_argument("--table", default="demos.md", help="the table's file name in --out")
     parser.add_argument("--save-demos", default=None, help="also write each task's successes as a dataset here")
     args = parser.parse_args()
     out, init_states = Path(args.out), parse_range(args.init_states)
+    tasks = [task for part in args.tasks.split(",") for task in resolve_tasks(part)]
+    rows = [task for suite in SPLITS.values() if set(suite) & set(tasks) for task in suite]
     (out / "demos").mkdir(parents=True, exist_ok=True)
-    command = f"python benchmarks/libero_demos.py --init-states {args.init_states} --out {args.out}"
+    command = (f"python benchmarks/libero_demos.py --tasks {args.tasks} --init-states {args.init_states}"
+               f" --out {args.out} --table {args.table}")
     results = {}
-    for task in LIBERO_10:
+    for task in rows:
         log = out / "demos" / f"{task}.jsonl"
-        if task in args.tasks.split(","):
+        if task in tasks and task in SCRIPTS:
             results[task] = run_task(task, init_states, log, Path(args.save_demos) if args.save_demos else None)
         elif log.exists():
             results[task] = [json.loads(line) for line in log.read_text().splitlines()]
-        atomic_write_text(out / "demos.md", table(results, command, init_states))
-    print((out / "demos.md").read_text())
+        atomic_write_text(out / args.table, table(results, rows, command, init_states))
+    print((out / args.table).read_text())
 
 
 if __name__ == "__main__":

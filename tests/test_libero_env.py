@@ -35,6 +35,15 @@ def test_task_names_and_unknown_names():
         get_family("libero").make("door-lock", "full", EnvConfig(family="libero"))
 
 
+def test_the_pretraining_suites_are_named_like_libero_10():
+    from midas.envs.libero_tasks import LIBERO_OBJECT, LIBERO_SPATIAL, TASKS
+
+    assert LIBERO_OBJECT == tuple(f"libero-object-{i}" for i in range(10)) and len(LIBERO_SPATIAL) == 10
+    assert get_task("libero-object-7").instruction == "pick the milk and place it in the basket"
+    assert get_task("pick_up_the_black_bowl_on_the_stove_and_place_it_on_the_plate").name == "libero-spatial-7"
+    assert len({task.libero_name for task in TASKS.values()}) == 30  # LIBERO's names tell the suites' tasks apart
+
+
 def test_resets_parse_and_refuse():
     assert parse_reset("full").describe() == {"kind": "full"}
     assert parse_reset("fixed").index == 0 and parse_reset("fixed:49").index == 49
@@ -163,12 +172,42 @@ def test_a_scripted_demonstration_in_the_episode_format(tmp_path):
     assert back.instruction == get_task("libero-10-5").instruction
 
 
-def test_every_libero_10_task_has_a_script_and_others_are_refused():
+def test_every_libero_task_has_a_script_and_others_are_refused():
     from types import SimpleNamespace
 
     from midas.envs.libero_experts import SCRIPTS, LiberoScriptedExpert
+    from midas.envs.libero_tasks import TASKS
 
-    assert set(SCRIPTS) == set(LIBERO_10)
+    assert set(SCRIPTS) == set(TASKS) and len(TASKS) == 30
     with pytest.raises(MidasError) as error:
         LiberoScriptedExpert(SimpleNamespace(task=SimpleNamespace(name="libero-90-0"), instruction="open the drawer"))
     assert one_sentence(str(error.value)) and "No scripted demonstrator for libero-90-0" in str(error.value)
+
+
+@needs_libero
+def test_every_instruction_is_its_bddl_files_language():
+    """The task table against LIBERO's files as LIBERO reads them (its parser, no env built)."""
+    from midas.envs.libero_env import _import_libero
+    from midas.envs.libero_tasks import TASKS
+
+    get_libero_path, _ = _import_libero()
+    from libero.libero.envs.bddl_utils import get_problem_info
+
+    for task in TASKS.values():
+        bddl = os.path.join(get_libero_path("bddl_files"), task.bddl_file)
+        assert get_problem_info(bddl)["language_instruction"] == task.instruction, task.name
+        assert os.path.exists(os.path.join(get_libero_path("init_states"), task.init_states_file)), task.name
+
+
+@needs_libero
+def test_midas_demos_collects_a_libero_task_end_to_end(tmp_path, capsys):
+    """`midas demos --task libero-10-5`: the task name picks the family, its default reset (a canonical init state)."""
+    from midas.cli import main
+    from midas.data.episodes import read_episodes
+
+    out = tmp_path / "demos"
+    assert main(["demos", "--task", "libero-10-5", "--num", "1", "--out", str(out), "--quiet"]) == 0
+    assert "kept 1 successful demonstration(s) of libero-10-5" in capsys.readouterr().out
+    (episode,) = read_episodes(out)
+    assert episode.task == "libero-10-5" and episode.success and episode.reset["kind"] == "full"
+    assert episode.states.shape[1] == 114 and episode.actions.shape[1] == 7

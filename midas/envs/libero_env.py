@@ -1,4 +1,5 @@
-"""The chunked MDP over a LIBERO-Long task (the paper's main benchmark), with state observations and no cameras.
+"""The chunked MDP over a LIBERO task (LIBERO-Long, the paper's main benchmark, or a pretraining task of LIBERO-Object
+and LIBERO-Spatial), with state observations and no cameras.
 
 Same MDP as Meta-World's (``midas.envs.base``): one step is a chunk [C, 7] of LIBERO's OSC_POSE delta actions (dx, dy,
 dz up to 0.05 m, droll, dpitch, dyaw up to 0.5 rad, gripper: -1 open, +1 close) executed open-loop; reward -1 per
@@ -263,7 +264,8 @@ def libero_spec(config: EnvConfig) -> EnvSpec:
 
 LIBERO = EnvFamily("libero", make=ChunkedLiberoEnv, spec=libero_spec, get_task=get_task, parse_reset=parse_reset,
                    splits=SPLITS, task_words=TASK_WORDS)
-"""LIBERO (the LIBERO-Long suite) as an environment family (``midas.envs.registry``; ``env.family=libero``)."""
+"""LIBERO (LIBERO-Long, LIBERO-Object, LIBERO-Spatial) as an environment family (``midas.envs.registry``; a LIBERO
+task's name picks it)."""
 
 
 def smoke_test(task: str = "libero-10-0") -> None:

@@ -1,4 +1,5 @@
-"""Scripted demonstrators for LIBERO-Long: controllers that read the simulator's privileged object poses.
+"""Scripted demonstrators for LIBERO-Long and the pretraining suites (LIBERO-Object, LIBERO-Spatial): controllers
+that read the simulator's privileged object poses.
 
 No demonstrations of LIBERO ship with the packages midas can install, so they are scripted. A task's script is a
 sequence of motion primitives (move the grip site, close or open the gripper, pick an object, carry it over a target,
@@ -10,7 +11,7 @@ clears the tallest object in the scene.
 
 These are low-variance motions unlike the paper's human teleoperation, so success numbers on them compare methods
 here, not with the paper. ``SCRIPTS`` says which tasks have a script; ``benchmarks/libero_demos.py`` measures each
-on the 50 canonical init states (results/libero/demos.md).
+on the 50 canonical init states (results/libero/demos.md, results/libero/pretrain_demos.md).
 """
 
 from __future__ import annotations
@@ -572,6 +573,29 @@ def two_mugs(c: Controller) -> Iterator[np.ndarray]:
     yield from _mug_onto(c, "white_yellow_mug_1", "plate_2")
 
 
+# -- the pretraining suites: one script each, the task's object read from the BDDL's objects of interest ------------
+def object_into_basket(c: Controller) -> Iterator[np.ndarray]:
+    """LIBERO-Object: the first object of interest (a box, can or bottle on the floor) into the basket."""
+    scene = c.scene
+    obj = scene.E.obj_of_interest[0]
+    yield from c.pick_and_place(obj, lambda: (scene.pos(BASKET)[:2], scene.box("basket_1")[1][2]),
+                                lambda: scene.contains(BASKET, obj))
+
+
+def bowl_onto_plate(c: Controller) -> Iterator[np.ndarray]:
+    """LIBERO-Spatial: the black bowl the instruction means (the first object of interest; the other bowl is a
+    distractor) onto the plate, grasped by its rim.
+
+    The fingers close along x, so that the hand's narrow side faces the wooden cabinet behind (-y) a bowl in its open
+    top drawer, and the carry clears the cabinet, which a bowl can start on (every LIBERO-Spatial task has the same
+    scene: the cabinet, a stove, a cookie box, a ramekin, the plate and two bowls)."""
+    scene = c.scene
+    bowl, plate = scene.E.obj_of_interest[0], "plate_1"
+    yield from c.pick_and_place(bowl, lambda: (scene.pos(plate)[:2], scene.box(plate)[1][2]),
+                                lambda: scene.on_top(plate, bowl), at=lambda: rim_grasp(scene, bowl, along=0),
+                                depth=0.015, clear=("wooden_cabinet_1",))
+
+
 SCRIPTS: dict[str, Callable[[Controller], Iterator[np.ndarray]]] = {
     "libero-10-0": soup_and_sauce,
     "libero-10-1": cheese_and_butter,
@@ -583,12 +607,14 @@ SCRIPTS: dict[str, Callable[[Controller], Iterator[np.ndarray]]] = {
     "libero-10-7": soup_and_cheese,
     "libero-10-8": both_mokas,
     "libero-10-9": mug_in_microwave,
+    **{f"libero-object-{i}": object_into_basket for i in range(10)},
+    **{f"libero-spatial-{i}": bowl_onto_plate for i in range(10)},
 }
 """midas task name -> its script."""
 
 
 class LiberoScriptedExpert:
-    """The scripted demonstrator of one LIBERO-Long task, queried per primitive step (``act``) after ``start``."""
+    """The scripted demonstrator of one LIBERO task, queried per primitive step (``act``) after ``start``."""
 
     def __init__(self, env):
         if env.task.name not in SCRIPTS:
