@@ -134,6 +134,7 @@ GENERALIST_ON_LIBERO = ("takes 39-d states and makes chunks of shape (10, 4): ex
      "--base the shipped generalist " + GENERALIST_ON_LIBERO),
     (["rl", "--task", "libero-10-0", "--demos", "{demos}", "--reset", "fixed:50", "--out", "{tmp}/out"],
      "Reset 'fixed:50' is not a LIBERO reset"),
+    (["adapt", "--task", "libero-10-0", "--out", "{tmp}/out"], "--base the shipped generalist " + GENERALIST_ON_LIBERO),
     (["bench", "--tasks", "LIBERO-10", "--out", "{tmp}/out", "--runs", "{tmp}/out/runs"],
      "--base the shipped generalist " + GENERALIST_ON_LIBERO),
 ])
