@@ -69,6 +69,17 @@ def run_task(task: str, init_states: list[int], log: Path, save_demos: Path | No
     return done
 
 
+def ranges(indices) -> str:
+    """``0-9, 12`` for the init states 0 to 9 and 12."""
+    spans: list[list[int]] = []
+    for i in sorted(set(indices)):
+        if spans and i == spans[-1][1] + 1:
+            spans[-1][1] = i
+        else:
+            spans.append([i, i])
+    return ", ".join(f"{a}-{b}" if b > a else f"{a}" for a, b in spans)
+
+
 def table(results: dict[str, list[dict]], rows: list[str], command: str, init_states: list[int]) -> str:
     suites = [name for name, tasks in SPLITS.items() if set(tasks) & set(rows)]
     lines = [
@@ -78,29 +89,31 @@ def table(results: dict[str, list[dict]], rows: list[str], command: str, init_st
         f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores shared with other jobs"
         f" (load {os.getloadavg()[0]:.1f} at the"
         f" end), Python {platform.python_version()}; date {time.strftime('%Y-%m-%d')}.  ",
-        f"Init states {init_states[0]}-{init_states[-1]} of each task's {NUM_INIT_STATES} (LIBERO's .pruned_init),"
-        " fixtures placed with the init state's index as seed; every episode counted; success = LIBERO's"
+        f"Init states: this run asked for {init_states[0]}-{init_states[-1]} of each task's {NUM_INIT_STATES} (LIBERO's"
+        " .pruned_init); a row counts every episode recorded for its task (the 'init states' column, from"
+        " demos/<task>.jsonl), fixtures placed with the init state's index as seed; success = LIBERO's"
         " check_success within 500 primitive steps (the episode ends there). Steps: mean over successes. CPU s: mean"
         " process time per episode (the wall-clock here depended on other jobs). Target: >= 90 % for a LIBERO-10"
         " task, >= 80 % for a pretraining task (issue 19).",
         "",
-        "| task | instruction | script | success | % | on target | mean steps | CPU s / episode |",
-        "|---|---|---|---|---|---|---|---|",
+        "| task | instruction | script | init states | success | % | on target | mean steps | CPU s / episode |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for task in rows:
         words = TASKS[task].instruction
         records = results.get(task, [])
         if task not in SCRIPTS:
-            lines.append(f"| {task} | {words} | none yet | - | - | no | - | - |")
+            lines.append(f"| {task} | {words} | none yet | - | - | - | no | - | - |")
             continue
         if not records:
-            lines.append(f"| {task} | {words} | {SCRIPTS[task].__name__} | not run | - | - | - | - |")
+            lines.append(f"| {task} | {words} | {SCRIPTS[task].__name__} | - | not run | - | - | - | - |")
             continue
         wins = [r for r in records if r["success"]]
         rate = len(wins) / len(records)
         steps = sum(r["steps"] for r in wins) / len(wins) if wins else float("nan")
         cpu = sum(r["cpu_s"] for r in records) / len(records)
-        lines.append(f"| {task} | {words} | {SCRIPTS[task].__name__} | {len(wins)}/{len(records)} | {100 * rate:.0f}"
+        lines.append(f"| {task} | {words} | {SCRIPTS[task].__name__} | {ranges(r['init_state'] for r in records)}"
+                     f" | {len(wins)}/{len(records)} | {100 * rate:.0f}"
                      f" | {'yes' if rate >= target(task) else 'no'} | {steps:.0f} | {cpu:.1f} |")
     return "\n".join(lines) + "\n"
 
