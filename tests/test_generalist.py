@@ -100,3 +100,88 @@ def test_bad_observation_shapes(encoder):
         policy.embed({"state": torch.zeros(2, 38), "instruction": ["a", "b"]})
     with pytest.raises(MidasError, match="one per state"):
         policy.embed({"state": torch.zeros(2, 39), "instruction": ["a"]})
+
+
+# -- the state-token layout: one class for every family ---------------------------------------------------------------
+SIZES = dict(width=32, backbone_layers=2, heads=2, ffn_width=64, head_width=64, head_layers=1)
+
+
+def libero_config():
+    from midas.config import EnvConfig
+    from midas.envs.registry import env_spec
+
+    return GeneralistConfig.for_env(env_spec(EnvConfig(family="libero")), **SIZES)
+
+
+def test_a_libero_shaped_generalist_reads_114_d_states_and_makes_7_d_chunks(encoder):
+    from midas.envs.libero_env import STATE_PARTS
+
+    config = libero_config()
+    assert (config.state_dim, config.action_dim, config.chunk_size) == (114, 7, 10)
+    assert config.state_tokens == STATE_PARTS and len(config.state_tokens) == 15
+    policy = GeneralistPolicy(config, encoder)
+    obs = {"state": torch.randn(3, 114), "instruction": ["put both moka pots on the stove"] * 3}
+    assert policy.tokens(obs).shape == (3, 16, 32)  # the instruction's token and 15 state tokens
+    assert policy.embed(obs).shape == (3, 32)
+    assert policy.sample(obs).shape == (3, 10, 7) and policy.noise_shape == (10, 7)
+    with pytest.raises(MidasError, match=r"expected \[B, 114\]"):
+        policy.embed({"state": torch.zeros(3, 39), "instruction": ["a"] * 3})
+
+
+def test_the_meta_world_layout_is_the_default_and_the_shipped_checkpoints():
+    from midas.config import EnvConfig
+    from midas.envs.registry import env_spec
+    from midas.policies.folders import DEFAULT_GENERALIST
+    from midas.policies.generalist.model import METAWORLD_TOKENS
+
+    assert GeneralistConfig.for_env(env_spec(EnvConfig())) == GeneralistConfig()  # Meta-World pretraining unchanged
+    assert GeneralistConfig().state_tokens == METAWORLD_TOKENS and len(METAWORLD_TOKENS) == 7
+    assert "state_tokens" not in json.loads((DEFAULT_GENERALIST / "config.json").read_text())["config"]
+    assert GeneralistPolicy.load(DEFAULT_GENERALIST).config == GeneralistConfig()
+
+
+def test_the_layout_round_trips_through_save_and_load(tmp_path, encoder):
+    policy = GeneralistPolicy(libero_config(), encoder)
+    policy.set_state_normalization(torch.linspace(-1, 1, 114), torch.full((114,), 0.5))
+    obs = {"state": torch.randn(2, 114), "instruction": ["put both moka pots on the stove"] * 2}
+    noise = torch.randn(2, 10, 7)
+    policy.save(tmp_path / "ckpt")
+    saved = json.loads((tmp_path / "ckpt/config.json").read_text())["config"]["state_tokens"]
+    assert saved[0] == ["eef_pos", 0, 3] and saved[-1] == ["articulation", 108, 114]
+    loaded = GeneralistPolicy.load(tmp_path / "ckpt", expect_chunk_size=10, expect_action_dim=7)
+    assert loaded.config == policy.config
+    torch.testing.assert_close(loaded.sample(obs, noise), policy.sample(obs, noise), rtol=0, atol=0)
+
+
+def test_a_config_without_the_layout_loads_as_meta_world(tmp_path, encoder):
+    policy = GeneralistPolicy(SMALL, encoder)
+    obs, noise = observation(), torch.randn(4, 10, 4)
+    policy.save(tmp_path / "ckpt")
+    meta = json.loads((tmp_path / "ckpt/config.json").read_text())
+    del meta["config"]["state_tokens"]  # as midas wrote config.json before the field existed
+    (tmp_path / "ckpt/config.json").write_text(json.dumps(meta))
+    loaded = GeneralistPolicy.load(tmp_path / "ckpt")
+    assert loaded.config == SMALL
+    torch.testing.assert_close(loaded.sample(obs, noise), policy.sample(obs, noise), rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda c: c.update(state_tokens=[["hand", 0, 40]]), r"slices 'hand' as \[0, 40\): expected 0 <= start < stop"),
+    (lambda c: c.update(state_tokens=[["hand", 0, 4], ["hand", 4, 8]]), "names a token 'hand': expected distinct"),
+    (lambda c: c.update(state_tokens=[["a.b", 0, 4]]), "names a token 'a.b'"),
+    (lambda c: c.update(state_tokens="hand"), "is not a non-empty list"),
+    (lambda c: c.update(state_tokens=[["hand", 0]]), r"holds \[\"hand\", 0\], not a \[name, start, stop\]"),
+    (lambda c: (c.pop("state_tokens"), c.update(state_dim=114)), "state_dim 114 and no state_tokens"),
+])
+def test_a_damaged_layout_is_one_sentence(tmp_path, encoder, edit, message):
+    GeneralistPolicy(SMALL, encoder).save(tmp_path / "ckpt")
+    meta = json.loads((tmp_path / "ckpt/config.json").read_text())
+    edit(meta["config"])
+    (tmp_path / "ckpt/config.json").write_text(json.dumps(meta))
+    with pytest.raises(MidasError, match=message):
+        GeneralistPolicy.load(tmp_path / "ckpt")
+
+
+def test_a_layout_outside_the_state_is_refused_when_built(encoder):
+    with pytest.raises(MidasError, match=r"state_tokens slices 'x' as \[30, 40\).*of its 39-d state"):
+        GeneralistPolicy(GeneralistConfig(state_tokens=(("x", 30, 40),)), encoder)

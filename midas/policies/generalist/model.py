@@ -1,8 +1,10 @@
 """The embedded generalist: a language-conditioned transformer backbone with a flow-matching action-chunk head.
 
 Built like a VLA at a size for 2 CPU cores. The backbone reads one token for the instruction (a cached MiniLM sentence
-embedding) and one token per part of the 39-d Meta-World state (hand, object 1, object 2 at t and at t-1, goal); its
-mean-pooled output tokens are the embedding Stage II learns on. The head denoises a chunk [C, A] with rectified flow:
+embedding) and one token per part of the state, as the config's ``state_tokens`` slice it: Meta-World's 39-d state as
+hand, object 1, object 2 at t and at t-1, goal (7 tokens, the shipped checkpoint's); LIBERO's 114-d state as its
+``STATE_PARTS`` (end effector position and rotation, fingers, arm joints, 10 object slots, articulation: 15 tokens).
+Its mean-pooled output tokens are the embedding Stage II learns on. The head denoises a chunk [C, A] with rectified flow:
 a residual MLP reads the noisy chunk, the flow time and a projection of all backbone tokens (computed once per
 observation, so the 10 Euler steps of sampling cost only the MLP); sampling integrates the velocity field from a given
 initial noise. A cross-attention head over the tokens was measured first: 32 ms per chunk against the MLP's few ms.
@@ -16,7 +18,7 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 import torch.nn.functional as F
@@ -29,11 +31,20 @@ from midas.io import atomic_write_json
 from midas.policies.language import LANGUAGE_DIM, InstructionEncoder
 from midas.policies.folders import GENERALIST_TYPE, check_weights, read_config, weights_record
 
+if TYPE_CHECKING:
+    from midas.envs.base import EnvSpec
+
 POLICY_TYPE = GENERALIST_TYPE
 FORMAT_VERSION = 1
-# Slices of Meta-World's 39-d observation, one token each.
+# Slices of Meta-World's 39-d observation, one token each: the shipped checkpoint's layout, and the one a config.json
+# without "state_tokens" (written before the field existed) means.
 STATE_TOKENS = {"hand": (0, 4), "object_1": (4, 11), "object_2": (11, 18), "hand_prev": (18, 22),
                 "object_1_prev": (22, 29), "object_2_prev": (29, 36), "goal": (36, 39)}
+METAWORLD_TOKENS = tuple((name, lo, hi) for name, (lo, hi) in STATE_TOKENS.items())
+TOKEN_LAYOUTS = {"metaworld": METAWORLD_TOKENS}
+"""A family's state tokens where the generalist slices its state otherwise than the family's ``EnvSpec.parts`` (a
+family not listed gets one token per named part). Meta-World's keeps the gripper with the hand and splits the
+previous frame per object, as the shipped checkpoint was trained."""
 
 
 @dataclass(frozen=True)
@@ -60,6 +71,38 @@ class GeneralistConfig:
     """Sinusoidal features of the flow time."""
     flow_steps: int = 10
     """Euler steps when sampling (pi0-style 10-step integration)."""
+    state_tokens: tuple[tuple[str, int, int], ...] = METAWORLD_TOKENS
+    """The backbone's state tokens, in order: (name, start, stop) slices of the state, one linear projection each
+    (default Meta-World's 7; :meth:`for_env` takes a family's)."""
+
+    @classmethod
+    def for_env(cls, spec: EnvSpec, **sizes: int) -> GeneralistConfig:
+        """The config of a generalist for a family's environments: their state size, action size, chunk length and
+        state tokens (``TOKEN_LAYOUTS``, else one per part of ``spec.parts``); ``sizes`` override the widths."""
+        tokens = TOKEN_LAYOUTS.get(spec.family, tuple(spec.parts))
+        if not tokens:
+            raise MidasError(f"The {spec.family} family names no parts of its state (EnvSpec.parts): expected the"
+                             " named slices the generalist makes its state tokens of.")
+        return cls(state_dim=spec.state_dim, action_dim=spec.action_dim, chunk_size=spec.chunk_size,
+                   state_tokens=tuple(tuple(part) for part in tokens), **sizes)
+
+
+def token_layout_problem(tokens: Any, state_dim: int) -> str | None:
+    """What is wrong with a ``state_tokens`` layout for states of ``state_dim`` values, in words; None if nothing."""
+    if not isinstance(tokens, (list, tuple)) or not tokens:
+        return "is not a non-empty list of [name, start, stop]"
+    names = set()
+    for part in tokens:
+        if not (isinstance(part, (list, tuple)) and len(part) == 3 and isinstance(part[0], str)
+                and all(isinstance(v, int) and not isinstance(v, bool) for v in part[1:])):
+            return f"holds {json.dumps(part)[:40]}, not a [name, start, stop]"
+        name, lo, hi = part
+        if not name.isidentifier() or name in names:
+            return f"names a token {name!r}: expected distinct Python identifiers"
+        if not 0 <= lo < hi <= state_dim:
+            return f"slices {name!r} as [{lo}, {hi}): expected 0 <= start < stop <= state_dim {state_dim}"
+        names.add(name)
+    return None
 
 
 class Attention(nn.Module):
@@ -125,10 +168,21 @@ def _config_of(values: Any, config_file: Path) -> GeneralistConfig:
     names = [f.name for f in dataclasses.fields(GeneralistConfig)]
     if not isinstance(values, dict) or set(values) - set(names):
         raise MidasError(f"{str(config_file)!r} has an unexpected config (its 'config' is not an object of {names}).")
+    values = dict(values)
+    tokens = values.pop("state_tokens", None)  # absent: a Meta-World checkpoint from before the field
     for name, value in values.items():
         if not (isinstance(value, int) and not isinstance(value, bool) and 0 < value <= MAX_SIZE):
             raise MidasError(f"{str(config_file)!r} has config {name} {json.dumps(value)[:40]}: expected a positive"
                              f" integer up to {MAX_SIZE}.")
+    if tokens is None and values.get("state_dim", GeneralistConfig.state_dim) != GeneralistConfig.state_dim:
+        raise MidasError(f"{str(config_file)!r} has config state_dim {values['state_dim']} and no state_tokens:"
+                         " expected the layout of its state tokens (only Meta-World's 39-d checkpoints may omit it).")
+    if tokens is not None:
+        problem = token_layout_problem(tokens, values.get("state_dim", GeneralistConfig.state_dim))
+        if problem:
+            raise MidasError(f"{str(config_file)!r} has config state_tokens that {problem}: expected the layout midas"
+                             " wrote with the weights.")
+        values["state_tokens"] = tuple(tuple(part) for part in tokens)
     config = GeneralistConfig(**values)
     if config.width % config.heads:
         raise MidasError(f"{str(config_file)!r} has config heads {config.heads}, which do not divide its width"
@@ -142,19 +196,22 @@ class GeneralistPolicy(nn.Module):
     def __init__(self, config: GeneralistConfig | None = None, encoder: InstructionEncoder | None = None):
         super().__init__()
         self.config = config = config or GeneralistConfig()
-        if config.state_dim != 39:
-            raise MidasError(f"Generalist state_dim is {config.state_dim}: expected Meta-World's 39-d observation.")
+        problem = token_layout_problem(config.state_tokens, config.state_dim)
+        if problem:
+            raise MidasError(f"The generalist's state_tokens {problem}: expected slices of its {config.state_dim}-d"
+                             " state.")
         self.chunk_size, self.action_dim, self.embed_dim = config.chunk_size, config.action_dim, config.width
         self.encoder = encoder or InstructionEncoder()
         w = config.width
         self.language_proj = nn.Linear(LANGUAGE_DIM, w)
-        self.state_proj = nn.ModuleDict({name: nn.Linear(hi - lo, w) for name, (lo, hi) in STATE_TOKENS.items()})
-        self.token_type = nn.Parameter(torch.zeros(1 + len(STATE_TOKENS), w))
+        tokens = config.state_tokens
+        self.state_proj = nn.ModuleDict({name: nn.Linear(hi - lo, w) for name, lo, hi in tokens})
+        self.token_type = nn.Parameter(torch.zeros(1 + len(tokens), w))
         self.backbone = nn.ModuleList(Block(w, config.heads, config.ffn_width) for _ in range(config.backbone_layers))
         self.backbone_norm = nn.LayerNorm(w)
         # Action head: h = context(tokens) + action_in(noisy chunk) + time_in(t), residual MLP, velocity of the chunk.
         hw, chunk_values = config.head_width, config.chunk_size * config.action_dim
-        self.context_in = nn.Linear((1 + len(STATE_TOKENS)) * w, hw)
+        self.context_in = nn.Linear((1 + len(tokens)) * w, hw)
         self.action_in = nn.Linear(chunk_values, hw)
         self.time_in = nn.Linear(config.time_features, hw)
         self.head = nn.ModuleList(ResidualMLPBlock(hw) for _ in range(config.head_layers))
@@ -191,11 +248,11 @@ class GeneralistPolicy(nn.Module):
         return state
 
     def tokens(self, obs: dict[str, Any]) -> torch.Tensor:
-        """Backbone output tokens ``[B, 1 + 7, W]``."""
+        """Backbone output tokens ``[B, 1 + len(state_tokens), W]``: the instruction's, then each state token's."""
         state = (self._check_obs(obs) - self.state_mean) / self.state_std
         language = self.encoder(list(obs["instruction"])).to(state.device)
         parts = [self.language_proj(language)]
-        parts += [self.state_proj[name](state[:, lo:hi]) for name, (lo, hi) in STATE_TOKENS.items()]
+        parts += [self.state_proj[name](state[:, lo:hi]) for name, lo, hi in self.config.state_tokens]
         x = torch.stack(parts, dim=1) + self.token_type
         for block in self.backbone:
             x = block(x)
