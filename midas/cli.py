@@ -121,23 +121,22 @@ def _override(config, **values):
 
 def cmd_pretrain(args: PretrainArgs) -> int:
     from midas.config import get_preset
-    from midas.envs.tasks import resolve_tasks
+    from midas.envs.registry import resolve_tasks, tasks_family
     from midas.locks import run_lock
-    from midas.policies.generalist.model import GeneralistConfig
-    from midas.policies.generalist.pretrain import HELD_OUT, pretrain
+    from midas.policies.generalist.pretrain import held_out_tasks, pretrain
 
     preset = get_preset(args.preset).pretrain
-    tasks = resolve_tasks(args.tasks or preset.tasks)
     split = args.tasks or preset.tasks
-    zero_shot = resolve_tasks(args.zero_shot_tasks) if args.zero_shot_tasks else (
-        resolve_tasks(HELD_OUT[split]) if split in HELD_OUT else [])
+    tasks = resolve_tasks(split)
+    zero_shot = resolve_tasks(args.zero_shot_tasks) if args.zero_shot_tasks else held_out_tasks(split, tasks)
+    tasks_family(tasks + zero_shot)  # one family's tasks, refused before anything is written
     train = _override(preset.train, steps=args.steps, batch_size=args.batch_size)
     config = _override(preset, demos_per_task=args.demos_per_task, eval_episodes=args.eval_episodes, train=train)
     if config.demos_per_task <= 0 or config.eval_episodes <= 0:
         raise MidasError("--demos-per-task and --eval-episodes must be positive: expected integers >= 1.")
     command = "midas " + " ".join(sys.argv[1:]) if args.command_line is None else args.command_line
     with run_lock(Path(args.out), "pretrain"):
-        report = pretrain(args.out, tasks, config, GeneralistConfig(), seed=args.seed, zero_shot_tasks=zero_shot,
+        report = pretrain(args.out, tasks, config, seed=args.seed, zero_shot_tasks=zero_shot,
                           command=command, quiet=args.quiet, tensorboard=args.tensorboard)
     print(Path(args.out, "report.md").read_text())
     print(f"policy: {Path(args.out, 'policy')}  ({report['checkpoint_bytes'] / 1e6:.1f} MB)")

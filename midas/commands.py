@@ -121,17 +121,19 @@ class InspectArgs(Command):
 
 @dataclass(kw_only=True)
 class PretrainArgs(TensorBoard, Quiet, Seed, Preset, Command):
-    """pretrain the embedded generalist on scripted demos of many tasks (resumable)"""
+    """pretrain the embedded generalist on scripted demos of many tasks of one env family (resumable)"""
 
     name: ClassVar[str] = "pretrain"
     tasks: str | None = None
-    """split or comma-separated tasks (default: the preset's, ML45-train)"""
+    """splits or tasks, comma-separated, of one env family (default: the preset's, ML45-train; LIBERO:
+    LIBERO-Object,LIBERO-Spatial)"""
     demos_per_task: int | None = None
     """scripted demos per task (default: preset's, 50)"""
     out: str
     """run folder; running again on it resumes"""
     zero_shot_tasks: str | None = None
-    """held-out tasks evaluated zero-shot (default: the split's test half, e.g. ML45-test)"""
+    """held-out tasks evaluated zero-shot (default: the split's held-out one, ML45-test for ML45-train, LIBERO-10
+    for LIBERO-Object and LIBERO-Spatial)"""
     steps: int | None = None
     """training steps (default: preset's)"""
     batch_size: int | None = None

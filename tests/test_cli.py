@@ -149,6 +149,71 @@ def test_libero_tasks_reach_every_command_and_a_meta_world_policy_is_refused(tmp
     assert not (tmp_path / "out").exists()
 
 
+@pytest.fixture(scope="module")
+def libero_base(tmp_path_factory):
+    """A tiny untrained LIBERO generalist (114-d states, chunks of 10 x 7, LIBERO's state tokens), its instruction's
+    embedding cached (a random unit vector: no language model is loaded)."""
+    import torch
+
+    from midas.config import EnvConfig
+    from midas.envs.libero_tasks import get_task
+    from midas.envs.registry import env_spec
+    from midas.policies import GeneralistConfig, GeneralistPolicy
+    from midas.policies.language import InstructionEncoder
+
+    config = GeneralistConfig.for_env(env_spec(EnvConfig(family="libero")), width=32, backbone_layers=2, heads=2,
+                                      ffn_width=64, head_width=64, head_layers=1)
+    vector = torch.nn.functional.normalize(torch.randn(384, generator=torch.Generator().manual_seed(0)), dim=0)
+    policy = GeneralistPolicy(config, InstructionEncoder({get_task("libero-10-0").instruction: vector}))
+    folder = tmp_path_factory.mktemp("libero-base") / "policy"
+    policy.save(folder)
+    return folder
+
+
+LIBERO_GENERALIST_ON_METAWORLD = ("takes 114-d states and makes chunks of shape (10, 7): expected 39-d states and"
+                                  " chunks of shape (10, 4) for {task!r}, a task of the metaworld family")
+
+
+def test_a_libero_generalist_is_a_base_on_libero_tasks(tmp_path, libero_base, libero_demos, capsys):
+    """midas bc clones on it, and rl's and bench's checks take it (they would go on to build LIBERO envs)."""
+    from midas.algos.online import check_stage2
+    from midas.bench import BenchConfig, validate
+    from midas.cli import _check_policy_fits, _config
+    from midas.policies.loading import load_policy
+
+    out = tmp_path / "bc"
+    assert main(["bc", "--task", "libero-10-0", "--demos", str(libero_demos), "--base", str(libero_base),
+                 "--steps", "2", "--out", str(out), "--quiet"]) == 0
+    stage1 = load_policy(out)
+    assert stage1.noise_shape == (10, 7)
+    config = _config("cpu", [], "libero-10-0")
+    for base in (libero_base, out):  # midas rl's checks, on the generalist and on pi_base^K
+        policy = load_policy(base)
+        _check_policy_fits(policy, f"--base {base}", "libero-10-0", config)
+        check_stage2(policy, config)
+    validate(BenchConfig(tasks=["libero-10-0", "libero-10-3"], methods=["zero-shot", "bc", "midas"], seeds=[0],
+                         out=tmp_path / "bench", runs=tmp_path / "runs", base=str(libero_base)))
+
+
+@pytest.mark.parametrize("argv, task", [
+    (["bc", "--task", "door-unlock", "--demos", "{demos}", "--base", "{base}", "--out", "{tmp}/out"], "door-unlock"),
+    (["eval", "--policy", "{base}", "--task", "door-lock", "--json", "{tmp}/out/eval.json"], "door-lock"),
+    (["rl", "--task", "door-unlock", "--demos", "{demos}", "--base", "{base}", "--out", "{tmp}/out"], "door-unlock"),
+    (["adapt", "--task", "door-unlock", "--base", "{base}", "--out", "{tmp}/out"], "door-unlock"),
+    (["bench", "--tasks", "ML45-test", "--base", "{base}", "--out", "{tmp}/out", "--runs", "{tmp}/out/runs"],
+     "bin-picking"),
+])
+def test_a_libero_generalist_is_refused_on_a_meta_world_task(tmp_path, libero_base, door_unlock_demos, capsys, argv,
+                                                             task):
+    argv = [a.format(demos=door_unlock_demos, base=libero_base, tmp=tmp_path) for a in argv]
+    assert main([*argv, "--quiet"]) == 2
+    err = capsys.readouterr().err
+    what = "--policy" if argv[0] == "eval" else "--base"
+    assert f"{what} {libero_base} " + LIBERO_GENERALIST_ON_METAWORLD.format(task=task) in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()
+
+
 TINY_ADAPT = ["env.max_episode_steps=50", "replay.batch_size=8", "stage1.train.steps=5", "stage2.bottleneck_dim=8",
               "stage2.hidden=[16,16,16]", "stage2.num_critics=2", "stage2.candidates=4", "stage2.elites=2",
               "stage2.parl_steps=2", "stage2.critic_updates_per_step=1", "stage2.actor_updates_per_step=1",

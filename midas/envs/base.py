@@ -131,3 +131,8 @@ class EnvFamily:
     """Its task names in words, for the error that names no family's task (``a LIBERO task (libero-10-0 ...)``)."""
     demo_reset: str = "full"
     """The reset ``midas demos`` collects from when none is given."""
+
+    @property
+    def tasks(self) -> tuple[str, ...]:
+        """Every task of the family, in the order its splits first list them."""
+        return tuple(dict.fromkeys(task for members in self.splits.values() for task in members))

@@ -60,7 +60,8 @@ def find_task(name: str) -> tuple[EnvFamily, Any]:
 
 
 def resolve_tasks(spec: str) -> list[str]:
-    """A split of any family (``ML45-test``, ``LIBERO-10``) or comma-separated task names, as the tasks' names."""
+    """A split of any family (``ML45-test``, ``LIBERO-10``), or a comma-separated list of task names and splits
+    (``LIBERO-Object,LIBERO-Spatial``), as the tasks' names, each once, in the order given."""
     for family in FAMILIES.values():
         if spec in family.splits:
             return list(family.splits[spec])
@@ -69,7 +70,25 @@ def resolve_tasks(spec: str) -> list[str]:
         splits = [split for family in FAMILIES.values() for split in family.splits]
         raise MidasError(f"Empty task list {spec!r}: expected a split ({', '.join(splits)}) or comma-separated task"
                          " names.")
-    return [find_task(name)[1].name for name in names]
+    tasks: list[str] = []
+    for name in names:
+        split = next((f.splits[name] for f in FAMILIES.values() if name in f.splits), None)
+        tasks += list(split) if split is not None else [find_task(name)[1].name]
+    return list(dict.fromkeys(tasks))
+
+
+def tasks_family(tasks: list[str]) -> EnvFamily:
+    """The one family all of ``tasks`` belong to (what a multi-task generalist is trained on); tasks of several
+    families are refused in one sentence."""
+    families = {}
+    for task in tasks:
+        family = find_task(task)[0]
+        families.setdefault(family.name, (family, task))
+    if len(families) != 1:
+        examples = ", ".join(f"{task!r} ({name})" for name, (_, task) in families.items())
+        raise MidasError(f"The tasks mix environment families ({examples}): expected tasks of one family, whose"
+                         " states the generalist reads.")
+    return next(iter(families.values()))[0]
 
 
 def with_task_family(config: EnvConfig, task: str, family_given: bool = False) -> EnvConfig:

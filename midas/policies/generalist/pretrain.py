@@ -1,11 +1,16 @@
-"""``midas pretrain``: build the embedded generalist from scripted experts on many Meta-World tasks.
+"""``midas pretrain``: build the embedded generalist from scripted experts on many tasks of one environment family.
+
+The tasks' family (Meta-World's ML45-train, or LIBERO-Object and LIBERO-Spatial) gives the model its state tokens,
+state and action sizes (``GeneralistConfig.for_env``), the reset its demonstrations and evaluations start from
+(``full``: full randomization on Meta-World, a canonical init state drawn by the seed on LIBERO), and the
+instructions that ship with the checkpoint (every task of the family, paraphrases included).
 
 Phases, each resumable (a finished phase is skipped when the same command runs again on the same folder)::
 
-    OUT/demos/<task>/         scripted demonstrations at full randomization (LeRobot v3.0 datasets)
+    OUT/demos/<task>/         scripted demonstrations from the family's full reset (LeRobot v3.0 datasets)
     OUT/train/                metrics.jsonl (loss curve) and state/ (resumable training state)
     OUT/policy/               the pretrained generalist (safetensors + config.json)
-    OUT/eval/<task>.json      per-task evaluation, full randomization
+    OUT/eval/<task>.json      per-task evaluation, the same reset
     OUT/report.{md,json}      the training and evaluation report;  OUT/loss.png  the loss curve
 """
 
@@ -26,15 +31,26 @@ from tqdm import tqdm
 from midas.config import EnvConfig, PretrainConfig
 from midas.data.episodes import Episode, read_episodes, write_episodes
 from midas.envs.experts import collect_demonstrations
-from midas.envs.registry import make_env
-from midas.envs.resets import FullReset
-from midas.envs.tasks import TASKS
+from midas.envs.base import EnvFamily
+from midas.envs.registry import env_spec, make_env, resolve_tasks, tasks_family
+from midas.errors import MidasError
 from midas.evaluation import EvalResult, evaluate
 from midas.flow_training import ChunkDataset, FlowTrainer, plot_loss, read_metrics
 from midas.io import atomic_write_json, atomic_write_text
 from midas.policies.generalist.model import GeneralistConfig, GeneralistPolicy
 
-HELD_OUT = {"ML45-train": "ML45-test", "ML10-train": "ML10-test"}
+HELD_OUT = {"ML45-train": "ML45-test", "ML10-train": "ML10-test", "LIBERO-Object": "LIBERO-10",
+            "LIBERO-Spatial": "LIBERO-10"}
+"""A pretraining split -> the split it holds out, evaluated zero-shot (LIBERO-Long is never pretrained on)."""
+PRETRAIN_RESET = "full"  # every family's widest reset: Meta-World's full randomization, LIBERO's 50 init states
+
+
+def held_out_tasks(spec: str, tasks: list[str]) -> list[str]:
+    """The tasks evaluated zero-shot after pretraining on ``spec`` (a split, or splits and tasks separated by
+    commas): the held-out split of each split it names, without the training ``tasks``; none for a list of tasks."""
+    held = [task for part in spec.split(",") if part.strip() in HELD_OUT
+            for task in resolve_tasks(HELD_OUT[part.strip()])]
+    return [task for task in dict.fromkeys(held) if task not in tasks]
 
 
 def task_seed(seed: int, task: str) -> int:
@@ -42,14 +58,15 @@ def task_seed(seed: int, task: str) -> int:
     return int(np.random.SeedSequence([seed, zlib.crc32(task.encode())]).generate_state(1)[0])
 
 
-def collect_task_demos(out: Path, task: str, num: int, seed: int, env_config: EnvConfig) -> list[Episode]:
-    """Scripted demos of ``task`` at full randomization, read back if this folder already holds enough."""
+def collect_task_demos(out: Path, task: str, num: int, seed: int, env_config: EnvConfig,
+                       family: EnvFamily) -> list[Episode]:
+    """Scripted demos of ``task`` from the family's full reset, read back if this folder already holds enough."""
     folder = out / "demos" / task
     if folder.exists():
         episodes = read_episodes(folder)
         if len(episodes) >= num:
             return episodes[:num]
-    env = make_env(task, FullReset(), env_config, seed=seed)
+    env = make_env(task, family.parse_reset(PRETRAIN_RESET, task), env_config, seed=seed)
     result = collect_demonstrations(env, num, task_seed(seed, task))
     env.close()
     write_episodes(folder, result.episodes, overwrite=True,
@@ -58,13 +75,24 @@ def collect_task_demos(out: Path, task: str, num: int, seed: int, env_config: En
     return result.episodes
 
 
-def pretrain(out: str | Path, tasks: list[str], config: PretrainConfig, model_config: GeneralistConfig,
+def pretrain(out: str | Path, tasks: list[str], config: PretrainConfig, model_config: GeneralistConfig | None = None,
              seed: int = 0, zero_shot_tasks: list[str] | None = None, env_config: EnvConfig | None = None,
              command: str = "", quiet: bool = False, tensorboard: bool = False) -> dict[str, Any]:
+    """Pretrain a generalist on ``tasks`` (all of one family) into ``out``; ``model_config`` defaults to the one
+    ``GeneralistConfig.for_env`` builds for the family, ``env_config`` to the family's with the model's chunk length."""
+    family = tasks_family(tasks + list(zero_shot_tasks or []))
+    if env_config is None:
+        env_config = EnvConfig(**({"chunk_size": model_config.chunk_size} if model_config else {}))
+    env_config = dataclasses.replace(env_config, family=family.name)  # the task names pick the family
+    spec = env_spec(env_config)
+    model_config = model_config or GeneralistConfig.for_env(spec)
+    if (model_config.state_dim, model_config.chunk_size, model_config.action_dim) != (spec.state_dim, *spec.chunk_shape):
+        raise MidasError(f"The generalist's config takes {model_config.state_dim}-d states and makes chunks of"
+                         f" {model_config.chunk_size} x {model_config.action_dim}: expected {spec.state_dim}-d states"
+                         f" and chunks of {spec.chunk_size} x {spec.action_dim} for the {family.name} family's tasks.")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    env_config = env_config or EnvConfig(chunk_size=model_config.chunk_size)
-    atomic_write_json(out / "run.json", {"command": command, "tasks": tasks, "seed": seed,
+    atomic_write_json(out / "run.json", {"command": command, "family": family.name, "tasks": tasks, "seed": seed,
                                          "pretrain": dataclasses.asdict(config),
                                          "model": dataclasses.asdict(model_config)})
     torch.manual_seed(seed)
@@ -73,21 +101,24 @@ def pretrain(out: str | Path, tasks: list[str], config: PretrainConfig, model_co
     started = time.time()
     episodes: list[Episode] = []
     for task in tqdm(tasks, desc="demos", unit="task", disable=quiet):
-        episodes += collect_task_demos(out, task, config.demos_per_task, seed, env_config)
+        episodes += collect_task_demos(out, task, config.demos_per_task, seed, env_config, family)
     collect_seconds = time.time() - started
 
     # 2. Multi-task flow matching.
-    instructions = ({t: [TASKS[t].instruction, *TASKS[t].paraphrases] for t in tasks} if config.paraphrases
-                    else {t: [TASKS[t].instruction] for t in tasks})
+    specs = {t: family.get_task(t) for t in family.tasks}  # LIBERO's tasks have no paraphrases
+    instructions = {t: [specs[t].instruction, *(specs[t].paraphrases if config.paraphrases else ())] for t in tasks}
     data = ChunkDataset.from_episodes(episodes, model_config.chunk_size, instructions)
     policy = GeneralistPolicy(model_config)
     policy.set_state_normalization(*map(torch.from_numpy, data.state_statistics()))
     trainer = FlowTrainer(policy, data, config.train, out / "train", seed, tensorboard)
     trainer.train(desc="pretrain", quiet=quiet)
     trainer.use_final_weights()
-    policy.encoder([TASKS[t].instruction for t in TASKS])  # every known instruction ships with the checkpoint
-    for t in TASKS:
-        policy.encoder(list(TASKS[t].paraphrases))
+    # every instruction of the family ships with the checkpoint (embedded in the same calls as before LIBERO, so that
+    # a Meta-World checkpoint's cached embeddings are computed as they were)
+    policy.encoder([specs[t].instruction for t in family.tasks])
+    for t in family.tasks:
+        if specs[t].paraphrases:
+            policy.encoder(list(specs[t].paraphrases))
     policy.save_atomic(out / "policy")
     plot_loss(out / "train", out / "loss.png", f"pretraining on {len(tasks)} tasks")
 
@@ -99,7 +130,7 @@ def pretrain(out: str | Path, tasks: list[str], config: PretrainConfig, model_co
         if path.exists():
             results[task] = json.loads(path.read_text())
             continue
-        result = evaluate(policy, task, config.eval_episodes, FullReset(), seed=seed, env_config=env_config,
+        result = evaluate(policy, task, config.eval_episodes, PRETRAIN_RESET, seed=seed, env_config=env_config,
                           quiet=True).to_dict()
         atomic_write_json(path, result)
         results[task] = result
