@@ -28,23 +28,35 @@ def _quiet_third_party() -> None:
 
 # -- midas envs ---------------------------------------------------------------------------------------------------------
 def cmd_envs(args: EnvsArgs) -> int:
-    from midas.envs.tasks import SPLITS, TASKS, resolve_tasks
+    from midas.envs.registry import FAMILIES, find_task, resolve_tasks
 
-    names = resolve_tasks(args.split) if args.split else list(TASKS)
+    names = resolve_tasks(args.split) if args.split else [t for family in FAMILIES.values() for t in family.tasks]
+    tasks = {n: find_task(n) for n in names}  # name -> (family, task)
+    families = [family for family in FAMILIES.values() if any(tasks[n][0] is family for n in names)]
+    # a split holding every task of its family (MT50) says nothing about a task
+    splits = {s: members for family in families for s, members in family.splits.items()
+              if set(members) != set(family.tasks)}
     if args.json:
-        print(json.dumps({"tasks": {n: {"instruction": TASKS[n].instruction, "paraphrases": list(TASKS[n].paraphrases)}
-                                    for n in names},
-                          "splits": {k: list(v) for k, v in SPLITS.items()}}, indent=2))
+        print(json.dumps({"tasks": {n: {"family": f.name, "instruction": t.instruction,
+                                        "paraphrases": list(t.paraphrases)} for n, (f, t) in tasks.items()},
+                          "splits": {k: list(v) for f in families for k, v in f.splits.items()},
+                          "families": {f.name: {"title": f.title or f.name, "extra": f.extra or None,
+                                                "installed": not f.missing()} for f in families}}, indent=2))
         return 0
-    membership = {n: [s for s, members in SPLITS.items() if n in members and s != "MT50"] for n in names}
     width = max(len(n) for n in names)
     print(f"{'task':<{width}}  {'splits':<22}  instruction (paraphrases)")
-    for n in names:
-        spec = TASKS[n]
-        print(f"{n:<{width}}  {','.join(membership[n]):<22}  {spec.instruction} ({'; '.join(spec.paraphrases)})")
+    for family in families:
+        extra = f"the optional {family.extra} extra, " if family.extra else ""
+        print(f"\n{family.title or family.name} ({extra}{family.missing() or 'installed'})")
+        for n in (n for n in names if tasks[n][0] is family):
+            task = tasks[n][1]
+            paraphrases = f" ({'; '.join(task.paraphrases)})" if task.paraphrases else ""
+            member = ",".join(s for s, members in splits.items() if n in members)
+            print(f"{n:<{width}}  {member:<22}  {task.instruction}{paraphrases}")
     print()
-    for split, members in SPLITS.items():
-        print(f"{split} ({len(members)}): {', '.join(members)}")
+    for family in families:
+        for split, members in family.splits.items():
+            print(f"{split} ({len(members)}): {', '.join(members)}")
     return 0
 
 

@@ -77,11 +77,12 @@ class Command:
 # -- the commands -----------------------------------------------------------------------------------------------------
 @dataclass(kw_only=True)
 class EnvsArgs(Command):
-    """list the Meta-World tasks, their instructions and the splits"""
+    """list the tasks of every env family (Meta-World; LIBERO, an optional extra), their instructions and the splits"""
 
     name: ClassVar[str] = "envs"
     split: str | None = None
-    """only the tasks of this split (MT50, ML45-train, ML45-test, ML10-train, ML10-test) or these tasks (a,b)"""
+    """only the tasks of this split (MT50, ML45-train, ML45-test, ML10-train, ML10-test, LIBERO-10, LIBERO-Object,
+    LIBERO-Spatial) or these tasks (a,b)"""
     json: bool = False
     """print machine-readable JSON"""
 

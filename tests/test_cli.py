@@ -53,6 +53,25 @@ def test_envs_lists_tasks_and_splits(capsys):
     assert "lock the door" in out and "ML10-test (5)" in out
 
 
+def test_envs_lists_libero_without_importing_it(capsys):
+    from tests.test_libero_env import HAS_LIBERO
+
+    imported = "libero" in sys.modules
+    assert main(["envs"]) == 0
+    out = capsys.readouterr().out
+    assert "Meta-World (installed)" in out and "lock the door (turn the door lock to locked;" in out
+    state = "installed" if HAS_LIBERO else "not installed here: `bash scripts/setup_libero.sh` installs it"
+    assert f"LIBERO (the optional libero extra, {state})" in out
+    assert "put both moka pots on the stove\n" in out and "LIBERO-Object (10): libero-object-0," in out
+    assert ("libero" in sys.modules) == imported  # listed from midas's own table, not from LIBERO
+    assert main(["envs", "--split", "LIBERO-Spatial,libero-10-8", "--json"]) == 0
+    listing = json.loads(capsys.readouterr().out)
+    assert list(listing["tasks"]) == [f"libero-spatial-{i}" for i in range(10)] + ["libero-10-8"]
+    assert listing["tasks"]["libero-10-8"] == {"family": "libero", "instruction": "put both moka pots on the stove",
+                                               "paraphrases": []}
+    assert listing["families"] == {"libero": {"title": "LIBERO", "extra": "libero", "installed": HAS_LIBERO}}
+
+
 def test_every_subcommand_has_help():
     for command in ([], ["envs"], ["demos"], ["inspect"]):
         result = subprocess.run([sys.executable, "-m", "midas.cli", *command, "--help"], capture_output=True, text=True)

@@ -131,6 +131,13 @@ class EnvFamily:
     """Its task names in words, for the error that names no family's task (``a LIBERO task (libero-10-0 ...)``)."""
     demo_reset: str = "full"
     """The reset ``midas demos`` collects from when none is given."""
+    title: str = ""
+    """Its name in words for listings (``Meta-World``); default ``name``."""
+    extra: str = ""
+    """The optional midas extra that installs its simulator (``libero``); empty for one of the core install."""
+    missing: Callable[[], str] = lambda: ""
+    """What is missing here to build its environments, in words, found without importing the simulator (``midas
+    envs`` says it); empty when it is installed."""
 
     @property
     def tasks(self) -> tuple[str, ...]:

@@ -40,7 +40,7 @@ import numpy as np
 
 from midas.config import EnvConfig
 from midas.envs.base import EnvFamily, EnvSpec, check_chunk, execute_chunk
-from midas.envs.libero_setup import INSTALL_HINT, prepare_libero
+from midas.envs.libero_setup import INSTALL_HINT, missing, prepare_libero
 from midas.envs.libero_tasks import SPLITS, TASK_WORDS, InitStateReset, LiberoTask, get_task, parse_reset
 from midas.errors import MidasError, reason
 
@@ -263,7 +263,7 @@ def libero_spec(config: EnvConfig) -> EnvSpec:
 
 
 LIBERO = EnvFamily("libero", make=ChunkedLiberoEnv, spec=libero_spec, get_task=get_task, parse_reset=parse_reset,
-                   splits=SPLITS, task_words=TASK_WORDS)
+                   splits=SPLITS, task_words=TASK_WORDS, title="LIBERO", extra="libero", missing=missing)
 """LIBERO (LIBERO-Long, LIBERO-Object, LIBERO-Spatial) as an environment family (``midas.envs.registry``; a LIBERO
 task's name picks it)."""
 
