@@ -4,10 +4,10 @@ Built like a VLA at a size for 2 CPU cores. The backbone reads one token for the
 embedding) and one token per part of the state, as the config's ``state_tokens`` slice it: Meta-World's 39-d state as
 hand, object 1, object 2 at t and at t-1, goal (7 tokens, the shipped checkpoint's); LIBERO's 114-d state as its
 ``STATE_PARTS`` (end effector position and rotation, fingers, arm joints, 10 object slots, articulation: 15 tokens).
-Its mean-pooled output tokens are the embedding Stage II learns on. The head denoises a chunk [C, A] with rectified flow:
-a residual MLP reads the noisy chunk, the flow time and a projection of all backbone tokens (computed once per
-observation, so the 10 Euler steps of sampling cost only the MLP); sampling integrates the velocity field from a given
-initial noise. A cross-attention head over the tokens was measured first: 32 ms per chunk against the MLP's few ms.
+Its mean-pooled output tokens are the embedding Stage II learns on. The head denoises a chunk [C, A] with rectified
+flow: a residual MLP reads the noisy chunk, the flow time and a projection of all backbone tokens (computed once per
+observation, so the 10 Euler steps of sampling cost only the MLP); sampling integrates the velocity field from a
+given initial noise. A cross-attention head over the tokens was measured first: 32 ms per chunk against the MLP's few ms.
 """
 
 from __future__ import annotations

@@ -86,7 +86,8 @@ def pretrain(out: str | Path, tasks: list[str], config: PretrainConfig, model_co
     env_config = dataclasses.replace(env_config, family=family.name)  # the task names pick the family
     spec = env_spec(env_config)
     model_config = model_config or GeneralistConfig.for_env(spec)
-    if (model_config.state_dim, model_config.chunk_size, model_config.action_dim) != (spec.state_dim, *spec.chunk_shape):
+    shapes = (model_config.state_dim, model_config.chunk_size, model_config.action_dim)
+    if shapes != (spec.state_dim, *spec.chunk_shape):
         raise MidasError(f"The generalist's config takes {model_config.state_dim}-d states and makes chunks of"
                          f" {model_config.chunk_size} x {model_config.action_dim}: expected {spec.state_dim}-d states"
                          f" and chunks of {spec.chunk_size} x {spec.action_dim} for the {family.name} family's tasks.")
