@@ -7,7 +7,8 @@ hand, object 1, object 2 at t and at t-1, goal (7 tokens, the shipped checkpoint
 Its mean-pooled output tokens are the embedding Stage II learns on. The head denoises a chunk [C, A] with rectified
 flow: a residual MLP reads the noisy chunk, the flow time and a projection of all backbone tokens (computed once per
 observation, so the 10 Euler steps of sampling cost only the MLP); sampling integrates the velocity field from a
-given initial noise. A cross-attention head over the tokens was measured first: 32 ms per chunk against the MLP's few ms.
+given initial noise. A cross-attention head over the tokens was measured first: 32 ms per chunk against the MLP's
+few ms.
 """
 
 from __future__ import annotations
