@@ -87,6 +87,9 @@ METHODS: dict[str, Method] = {
                                      overrides=("stage2.trust_region=0.2", "stage2.trust_region_gripper_free=false")),
     "dice-rl": Method("baseline: DICE-RL, additive residual with a filtered zero-residual penalty", "rl",
                       overrides=("stage2.algorithm=dice-rl",)),
+    "dice-rl-parl": Method("diagnostic: DICE-RL's critics, data and residual with MiDAS's PA-RL extraction (neither"
+                           " paper's method)", "rl",
+                           overrides=("stage2.algorithm=dice-rl", "dice_rl.policy_extraction=parl")),
     "dsrl": Method("baseline: DSRL, SAC in pi_base^K's initial-noise space", "rl", overrides=("stage2.algorithm=dsrl",)),
     "filtered-bc": Method("baseline: rounds of rollouts, successes kept cumulatively, Stage I retrained on them",
                           "filtered-bc"),

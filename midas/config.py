@@ -340,6 +340,19 @@ class DiceRLConfig:
     """(table: actor updates per step 10)"""
     actor_init_std: float = 0.1
     """Initial pre-tanh std of delta (not in the table; MiDAS's value)."""
+    policy_extraction: str = "td3bc"
+    """How the actor uses the critics: "td3bc", DICE-RL's (ascend mean_K Q through the actor with the filtered anchor),
+    or "parl", a diagnostic that is neither paper's method: MiDAS's PA-RL extraction (the ``parl_*`` values below, the
+    zero residual as an extra candidate, the best refined chunk as the target of a mean-chunk regression) on
+    DICE-RL's critics, data and bounded residual, so that the two methods differ in their policy improvement alone."""
+    parl_candidates: int = 16
+    """"parl" only: residual samples ranked per state, besides the base chunk (PARL table: N = 16)."""
+    parl_elites: int = 8
+    """"parl" only: top-M refined (PARL table: M = 8)."""
+    parl_steps: int = 30
+    """"parl" only: gradient-ascent steps on Q, inside the residual's reach (PARL table: 30)."""
+    parl_step_size: float = 1e-3
+    """"parl" only: ascent step size (PARL table: 1e-3)."""
 
 
 @dataclass(frozen=True)
@@ -552,7 +565,7 @@ def _at_least(low: float) -> Callable[[Any], bool]:
 # Keyed by field name: a name means the same in every section (batch_size of the replay, of Stage I, of Filtered BC).
 FIELD_RANGES: dict[str, tuple[Callable[[Any], bool], str]] = {
     **dict.fromkeys(("chunk_size", "max_episode_steps", "capacity", "batch_size", "num_critics", "candidates", "elites",
-                     "lora_rank", "steps", "eval_episodes", "curve_eval_episodes", "eval_every", "checkpoint_every"),
+                     "parl_candidates", "parl_elites", "lora_rank", "steps", "eval_episodes", "curve_eval_episodes", "eval_every", "checkpoint_every"),
                     (_at_least(1), "an integer >= 1")),
     "hidden": (lambda widths: len(widths) > 0 and min(widths) >= 1, "a non-empty list of layer widths >= 1"),
     **dict.fromkeys(("actor_lr", "critic_lr", "temperature_lr", "peak_lr", "min_lr"),
@@ -692,6 +705,7 @@ CPU_DICE_RL_OVERRIDES: dict[str, Any] = dict(
     warmup_updates=2,  # paper 10
     critic_updates_per_step=2,  # paper 20
     actor_updates_per_step=1,  # paper 10
+    parl_steps=10,  # paper 30, as MiDAS's cpu preset (only for policy_extraction="parl")
 )
 # DSRL and Filtered BC run at the paper's sizes on 2 cores: DSRL's 128-wide networks make 20 updates per chunk cheap,
 # and Filtered BC's 10,000 Stage I steps at batch 16 take minutes here.

@@ -147,6 +147,63 @@ def test_dice_run_keeps_the_demos_as_a_frozen_offline_buffer(tiny_base, door_unl
     assert np.all(rows["mc_return"] <= 0) and np.all(rows["mc_return"] >= -5)  # -1 per chunk, 5 chunks, discounted
 
 
+class PeakedCritics(torch.nn.Module):
+    """Stand-in critics (the interface PA-RL uses) whose Q = -||a - (a_base + shift)||^2 peaks at a known chunk."""
+
+    def __init__(self, shift: float):
+        super().__init__()
+        self.shift, self.dummy = shift, torch.nn.Parameter(torch.zeros(1))
+
+    def state_features(self, embedding, context):
+        return context.flatten(1)[None] + self.shift  # [1, B, A']: the peak
+
+    def q_from_features(self, features, chunk):
+        return -(chunk - features[0][:, None]).pow(2).sum(-1)[None] + 0 * self.dummy
+
+
+@pytest.mark.parametrize("shift, steps, expected_gap", [(0.0, 0, 0.0), (0.2, 200, 0.2), (0.9, 200, 0.3)])
+def test_dice_parl_target_is_the_best_refined_chunk_within_the_residuals_reach(shift, steps, expected_gap):
+    # Q peaks at the base chunk: the zero residual wins the ranking and is the target. Q peaks 0.2 above the base: the
+    # ascent reaches it. Q peaks 0.9 above: the ascent stops at the residual's reach, alpha = 0.3.
+    config = dataclasses.replace(TINY_DICE, policy_extraction="parl", residual_scale=0.3, parl_candidates=6,
+                                 parl_elites=3, parl_steps=steps, parl_step_size=0.05)
+    agent = DiceRLAgent(6, CHUNK, config)
+    agent.critics = PeakedCritics(shift)
+    data = batch() | {"base_chunk": torch.zeros(5, *CHUNK)}  # a_base = 0: the reach lies inside [-1, 1]
+    metrics = agent.actor_update(data)
+    assert metrics["target_base_gap"] == pytest.approx(expected_gap, abs=1e-4)
+
+
+def test_dice_parl_regresses_the_actors_mean_onto_the_target():
+    torch.manual_seed(0)
+    config = dataclasses.replace(TINY_DICE, policy_extraction="parl", residual_scale=0.5, parl_candidates=4,
+                                 parl_elites=2, parl_steps=100, parl_step_size=0.05, actor_lr=1e-2)
+    agent = DiceRLAgent(6, CHUNK, config)
+    agent.critics = PeakedCritics(0.25)
+    data = batch()
+    losses = [agent.actor_update(data)["actor_loss"] for _ in range(60)]
+    assert losses[-1] < 0.1 * losses[0]
+    gap = agent.actor.mean_action(data["embedding"], data["base_chunk"]) - data["base_chunk"].flatten(1)
+    assert gap.mean().item() == pytest.approx(0.25, abs=0.05)
+
+
+def test_dice_parl_runs_on_the_shared_loop(tiny_base, door_unlock_demo, tmp_path):
+    dice = dataclasses.replace(TINY_DICE, policy_extraction="parl", parl_candidates=3, parl_elites=2, parl_steps=2)
+    run = make_run(tiny_base, door_unlock_demo, tmp_path / "run", dataclasses.replace(
+        tiny_config(algorithm="dice-rl"), dice_rl=dice))
+    run.train()
+    rows = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    gaps = [r["target_base_gap"] for r in rows if "target_base_gap" in r]
+    assert gaps and all(0.0 <= gap <= dice.residual_scale + 1e-6 for gap in gaps)
+
+
+def test_dice_rejects_an_unknown_policy_extraction():
+    with pytest.raises(MidasError, match="dice_rl.policy_extraction"):
+        DiceRLAgent(6, CHUNK, dataclasses.replace(TINY_DICE, policy_extraction="sac"))
+    with pytest.raises(MidasError, match="dice_rl.parl_elites"):
+        DiceRLAgent(6, CHUNK, dataclasses.replace(TINY_DICE, policy_extraction="parl", parl_candidates=2, parl_elites=4))
+
+
 # -- MiDAS ablations -------------------------------------------------------------------------------------------------
 def test_additive_residual_stays_within_its_bound_of_the_base_chunk():
     actor = ResidualActor(6, 4, bottleneck_dim=8, hidden=(16, 16), init_std=2.0, residual_scale=0.25)

@@ -7,7 +7,9 @@
   at s', no entropy term.
 - Actor loss: -mean_K Q(s, a_k) + lambda alpha^2 ||delta_k||^2 on the states where the anchor is on; it is off exactly
   where Q(s, a_cur) >= Q(s, a_base) and Q(s, a_cur) - MC(s) <= epsilon (a_cur the actor's mean chunk, MC the data's
-  discounted return from s).
+  discounted return from s). Or, with ``policy_extraction="parl"`` (a diagnostic, neither paper's method), MiDAS's
+  PA-RL extraction on these critics: rank N residual samples and the zero residual, refine the top M by gradient
+  ascent inside the residual's reach, regress the actor's mean chunk onto the best.
 - Data: the demonstrations are a separate, frozen offline buffer (B_succ here, never grown); B holds only rollouts.
   Each batch takes a fraction from the offline buffer, decayed linearly from 0.5 to 0.1 over the first 500 online
   steps. Warmup: the actor behaviour-clones the demonstrations' chunks while the critics learn by TD.
@@ -23,7 +25,7 @@ import torch.nn.functional as F
 from midas.algos.agent import ResidualActorCritic, Schedule
 from midas.config import DiceRLConfig
 from midas.errors import MidasError
-from midas.rl.losses import critic_loss
+from midas.rl.losses import best_refined, critic_loss, refine_elites
 from midas.rl.networks import CriticEnsemble, ResidualActor, polyak_update
 
 
@@ -33,6 +35,9 @@ def anchor_mask(q_current: torch.Tensor, q_base: torch.Tensor, mc_return: torch.
     Q(s, a_cur) - MC <= threshold (the current action improves on the base and its value is not over-estimated)."""
     off = (q_current >= q_base) & (q_current - mc_return <= threshold)
     return (~off).float()
+
+
+POLICY_EXTRACTIONS = ("td3bc", "parl")
 
 
 class DiceRLAgent(ResidualActorCritic):
@@ -45,6 +50,12 @@ class DiceRLAgent(ResidualActorCritic):
             raise MidasError(f"dice_rl.residual_scale is {config.residual_scale}: expected a positive scale.")
         if config.action_samples < 1:
             raise MidasError(f"dice_rl.action_samples is {config.action_samples}: expected a positive integer.")
+        if config.policy_extraction not in POLICY_EXTRACTIONS:
+            raise MidasError(f"dice_rl.policy_extraction is {config.policy_extraction!r}: expected one of "
+                             f"{POLICY_EXTRACTIONS}.")
+        if config.parl_elites > config.parl_candidates + 1:
+            raise MidasError(f"dice_rl.parl_elites is {config.parl_elites}: expected at most the "
+                             f"{config.parl_candidates + 1} ranked candidates (dice_rl.parl_candidates + the base chunk).")
         self.config, self.chunk_shape = config, tuple(chunk_shape)
         self.grad_clip = config.grad_clip
         self.schedule = Schedule(config.collect_env_steps, config.warmup_steps, config.warmup_updates,
@@ -93,6 +104,8 @@ class DiceRLAgent(ResidualActorCritic):
         return anchor_mask(q_current, q_base, batch["mc_return"], self.config.filter_threshold)
 
     def actor_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        if self.config.policy_extraction == "parl":
+            return self.parl_actor_update(batch)
         c = self.config
         embedding, base = batch["embedding"], batch["base_chunk"]
         mask = self.penalty_mask(batch)
@@ -111,3 +124,21 @@ class DiceRLAgent(ResidualActorCritic):
         return {"actor_loss": loss.item(), "actor_q": q.mean().item(), "penalty_on": mask.mean().item(),
                 "residual_norm": delta.detach().pow(2).sum(-1).sqrt().mean().item()}
 
+
+    def parl_actor_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        """PA-RL on DICE-RL's critics: the candidates are residual samples and the base chunk (zero residual), the
+        ascent stays within the residual's reach (a_base +- alpha, inside [-1, 1]), the target is the best refined."""
+        c = self.config
+        embedding, base = batch["embedding"], batch["base_chunk"]
+        flat_base = base.flatten(1)[:, None]  # [B, 1, A']
+        with torch.no_grad():
+            candidates = torch.cat([self.actor.sample(embedding, base, c.parl_candidates), flat_base.clamp(-1.0, 1.0)],
+                                   dim=1)
+        reach = ((flat_base - c.residual_scale).clamp(min=-1.0), (flat_base + c.residual_scale).clamp(max=1.0))
+        refined, q_before, q_after = refine_elites(self.critics, embedding, candidates, c.parl_elites, c.parl_steps,
+                                                   c.parl_step_size, *reach, context=base)
+        target = best_refined(refined, q_after)[:, 0]
+        loss = F.mse_loss(self.actor.mean_action(embedding, base), target)
+        self._step(self.actor_optimizer, self.actor.parameters(), loss)
+        return {"actor_loss": loss.item(), "elite_q_before": q_before.mean().item(),
+                "elite_q_after": q_after.mean().item(), "target_base_gap": (target - flat_base[:, 0]).abs().mean().item()}

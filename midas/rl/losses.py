@@ -77,11 +77,12 @@ def matmul_precision(precision: str):
 
 def refine_elites(critics: CriticEnsemble, embedding: torch.Tensor, candidates: torch.Tensor, elites: int,
                   steps: int, step_size: float, low: torch.Tensor | None = None,
-                  high: torch.Tensor | None = None, precision: str = "fp32", ascent: str = "gradient"
-                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                  high: torch.Tensor | None = None, precision: str = "fp32", ascent: str = "gradient",
+                  context: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """PA-RL's action optimisation: keep the top-M of the K candidates by mean ensemble Q, then ``steps`` of
     gradient ascent on the mean Q, kept inside the action box [-1, 1] or inside [low, high] (tensors broadcastable to
-    [B, M, A']: a trust region around the base chunk).
+    [B, M, A']: a trust region around the base chunk). ``context`` is the critics' extra state input, if they take one
+    (DICE-RL's: the base chunk).
 
     ``ascent="gradient"``: a <- a + step_size * grad_a Q (eq. parl_refine). ``"normalized"``: each chunk moves
     ``step_size`` in L2 along its gradient's direction, a <- a + step_size * g / ||g||, whatever Q's scale.
@@ -99,7 +100,7 @@ def refine_elites(critics: CriticEnsemble, embedding: torch.Tensor, candidates: 
     try:
         with torch.no_grad():
             with matmul_precision(precision):
-                features = critics.state_features(embedding.detach())
+                features = critics.state_features(embedding.detach(), context)
             q = mean_q(candidates)  # [B, K]
             top = q.topk(elites, dim=1).indices
             actions = candidates.gather(1, top[..., None].expand(-1, -1, candidates.shape[-1])).clone()
