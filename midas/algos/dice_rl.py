@@ -75,7 +75,6 @@ class DiceRLAgent(ResidualActorCritic):
         progress = min(1.0, online_env_steps / c.ratio_decay_steps) if c.ratio_decay_steps > 0 else 1.0
         return c.offline_ratio_start + progress * (c.offline_ratio_end - c.offline_ratio_start)
 
-
     def critic_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         with torch.no_grad():
             next_embedding, next_base = batch["next_embedding"], batch["next_base_chunk"]
@@ -123,7 +122,6 @@ class DiceRLAgent(ResidualActorCritic):
         self._step(self.actor_optimizer, self.actor.parameters(), loss)
         return {"actor_loss": loss.item(), "actor_q": q.mean().item(), "penalty_on": mask.mean().item(),
                 "residual_norm": delta.detach().pow(2).sum(-1).sqrt().mean().item()}
-
 
     def parl_actor_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         """PA-RL on DICE-RL's critics: the candidates are residual samples and the base chunk (zero residual), the
