@@ -143,9 +143,12 @@ def cmd_pretrain(args: PretrainArgs) -> int:
     zero_shot = resolve_tasks(args.zero_shot_tasks) if args.zero_shot_tasks else held_out_tasks(split, tasks)
     tasks_family(tasks + zero_shot)  # one family's tasks, refused before anything is written
     train = _override(preset.train, steps=args.steps, batch_size=args.batch_size)
-    config = _override(preset, demos_per_task=args.demos_per_task, eval_episodes=args.eval_episodes, train=train)
+    config = _override(preset, tasks=split, demos_per_task=args.demos_per_task, eval_episodes=args.eval_episodes,
+                       expert_noise_std=args.expert_noise_std, train=train)
     if config.demos_per_task <= 0 or config.eval_episodes <= 0:
         raise MidasError("--demos-per-task and --eval-episodes must be positive: expected integers >= 1.")
+    if not config.expert_noise_std >= 0:
+        raise MidasError(f"--expert-noise-std is {config.expert_noise_std}: expected a std >= 0.")
     command = "midas " + " ".join(sys.argv[1:]) if args.command_line is None else args.command_line
     with run_lock(Path(args.out), "pretrain"):
         report = pretrain(args.out, tasks, config, seed=args.seed, zero_shot_tasks=zero_shot,

@@ -141,6 +141,9 @@ class PretrainArgs(TensorBoard, Quiet, Seed, Preset, Command):
     """batch size (default: preset's)"""
     eval_episodes: int | None = None
     """evaluation episodes per task (default: preset's, 50)"""
+    expert_noise_std: float | None = None
+    """std of the held Gaussian offset added to the scripted experts' actions while collecting (default: preset's,
+    0: deterministic experts); see pretrain.expert_noise_std in `midas config`"""
     command_line: str | None = None
     """the command line report.md names (default: this one)"""
 

@@ -110,6 +110,12 @@ class PretrainConfig:
     """Train on each task's instruction and its two paraphrases, drawn per sample (language robustness)."""
     eval_episodes: int = 50
     """Evaluation episodes per task after training (the issue's protocol: 50, full randomization)."""
+    expert_noise_std: float = 0.0
+    """Std of a Gaussian offset added to the scripted expert's actions while its demonstrations are collected, drawn
+    per action value every chunk length of primitive steps and held in between; the noisy actions are executed and
+    stored, so the generalist learns many chunks per state (not in the paper, whose pi0.5 was trained on varied human
+    data; 0: the deterministic experts, whose generalist's chunks hardly depend on the flow's noise,
+    results/stage2/noise_sensitivity.md)."""
     train: FlowTrainConfig = field(default_factory=pretrain_flow_config)
 
 
@@ -575,7 +581,7 @@ FIELD_RANGES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "gamma": (lambda value: 0 < value <= 1, "a discount in (0, 1]"),
     "lora_dropout": (lambda value: 0 <= value < 1, "a dropout probability in [0, 1)"),
     **dict.fromkeys(("grad_clip", "actor_init_std", "lora_alpha"), (lambda value: value > 0, "a value > 0")),
-    **dict.fromkeys(("weight_decay", "parl_step_size", "penalty_weight", "success_bc_weight"),
+    **dict.fromkeys(("weight_decay", "parl_step_size", "penalty_weight", "success_bc_weight", "expert_noise_std"),
                     (_at_least(0), "a value >= 0")),
     **dict.fromkeys(("warmup_env_steps", "warmup_steps", "warmup_updates", "online_env_steps", "parl_steps",
                      "collect_env_steps", "critic_updates_per_step", "actor_updates_per_step", "updates_per_step",

@@ -40,19 +40,27 @@ def episode_seed(seed: int, attempt: int) -> int:
     return int(np.random.SeedSequence([seed, attempt]).generate_state(1)[0])
 
 
-def run_expert_episode(env: ChunkedMetaWorldEnv, expert: ScriptedExpert, seed: int) -> Episode:
+def run_expert_episode(env: ChunkedMetaWorldEnv, expert: ScriptedExpert, seed: int,
+                       noise_std: float = 0.0) -> Episode:
     """Reset ``env`` with ``seed`` and run the expert closed-loop, primitive step by primitive step, to success or the limit.
 
     The expert reacts at every step (it is a feedback controller); the chunked MDP view of the episode is built later
-    from the stored per-step data (``midas.data.replay.episode_to_chunks``).
+    from the stored per-step data (``midas.data.replay.episode_to_chunks``). With ``noise_std`` > 0, a Gaussian offset
+    of that std per action value, drawn anew every chunk length of primitive steps and held in between, is added to
+    the expert's action (clipped to the box), and the noisy action is what is executed and stored: the expert
+    corrects the drift at the next steps, so the demonstrations show many chunks per state, as a human's would.
     """
     obs, info = env.reset(seed=seed)
     if hasattr(expert, "start"):  # a stateful script (LIBERO) starts over on the new scene
         expert.start()
     states, actions, successes = [obs["state"]], [], []
     state = obs["state"]
+    noise_rng = np.random.default_rng([seed, 1])
+    offset = np.zeros(env.spec.action_dim)
     while env.steps < env.config.max_episode_steps:
-        action = expert.act(state)
+        if noise_std > 0 and env.steps % env.config.chunk_size == 0:
+            offset = noise_rng.normal(0.0, noise_std, env.spec.action_dim)
+        action = np.clip(expert.act(state) + offset, -1.0, 1.0) if noise_std > 0 else expert.act(state)
         next_state, success = env.step_primitive(action)
         state = next_state.astype(np.float32)
         states.append(state)
@@ -80,23 +88,28 @@ class CollectionResult:
     failures: int
 
 
-def iter_expert_episodes(env: ChunkedMetaWorldEnv, seed: int, max_attempts: int) -> Iterator[Episode]:
+def iter_expert_episodes(env: ChunkedMetaWorldEnv, seed: int, max_attempts: int,
+                         noise_std: float = 0.0) -> Iterator[Episode]:
     """Expert episodes with per-attempt seeds, successful or not."""
     expert = make_expert(env)
     for attempt in range(max_attempts):
-        yield run_expert_episode(env, expert, episode_seed(seed, attempt))
+        yield run_expert_episode(env, expert, episode_seed(seed, attempt), noise_std)
 
 
 def collect_demonstrations(
-    env: ChunkedMetaWorldEnv, num: int, seed: int, max_attempts: int | None = None, progress=None
+    env: ChunkedMetaWorldEnv, num: int, seed: int, max_attempts: int | None = None, progress=None,
+    noise_std: float = 0.0,
 ) -> CollectionResult:
-    """Collect ``num`` successful expert episodes, discarding failures, within ``max_attempts`` tries (default 10 num)."""
+    """Collect ``num`` successful expert episodes, discarding failures, within ``max_attempts`` tries (default 10 num);
+    ``noise_std``: the held action noise of :func:`run_expert_episode`."""
     if num <= 0:
         raise MidasError(f"Number of demonstrations is {num}: expected a positive integer.")
+    if not noise_std >= 0:
+        raise MidasError(f"The expert's action noise std is {noise_std}: expected a value >= 0.")
     max_attempts = max_attempts if max_attempts is not None else 10 * num
     kept: list[Episode] = []
     attempts = 0
-    for episode in iter_expert_episodes(env, seed, max_attempts):
+    for episode in iter_expert_episodes(env, seed, max_attempts, noise_std):
         stop.check()  # a safe point (midas.stop): demonstrations cut short are not written
         attempts += 1
         if episode.success:

@@ -29,7 +29,7 @@ import torch
 from tqdm import tqdm
 
 from midas.config import EnvConfig, PretrainConfig
-from midas.data.episodes import Episode, read_episodes, write_episodes
+from midas.data.episodes import Episode, read_episodes, read_info, write_episodes
 from midas.envs.experts import collect_demonstrations
 from midas.envs.base import EnvFamily
 from midas.envs.registry import env_spec, make_env, resolve_tasks, tasks_family
@@ -59,19 +59,26 @@ def task_seed(seed: int, task: str) -> int:
 
 
 def collect_task_demos(out: Path, task: str, num: int, seed: int, env_config: EnvConfig,
-                       family: EnvFamily) -> list[Episode]:
-    """Scripted demos of ``task`` from the family's full reset, read back if this folder already holds enough."""
+                       family: EnvFamily, noise_std: float = 0.0) -> list[Episode]:
+    """Scripted demos of ``task`` from the family's full reset, read back if this folder already holds enough
+    collected with the same expert noise (a folder from other noise is refused, not mixed in)."""
     folder = out / "demos" / task
     if folder.exists():
+        stored = read_info(folder).get("midas", {}).get("collection", {}).get("expert_noise_std", 0.0)
+        if stored != noise_std:
+            raise MidasError(f"{folder} holds demonstrations collected with expert noise std {stored}: expected"
+                             f" {noise_std}, this run's; use another --out, or remove that folder.")
         episodes = read_episodes(folder)
         if len(episodes) >= num:
             return episodes[:num]
     env = make_env(task, family.parse_reset(PRETRAIN_RESET, task), env_config, seed=seed)
-    result = collect_demonstrations(env, num, task_seed(seed, task))
+    result = collect_demonstrations(env, num, task_seed(seed, task), noise_std=noise_std)
     env.close()
-    write_episodes(folder, result.episodes, overwrite=True,
-                   extra_info={"collection": {"task": task, "num": num, "seed": task_seed(seed, task), "reset": "full",
-                                              "attempts": result.attempts, "failures": result.failures}})
+    collection = {"task": task, "num": num, "seed": task_seed(seed, task), "reset": "full",
+                  "attempts": result.attempts, "failures": result.failures}
+    if noise_std:
+        collection["expert_noise_std"] = noise_std
+    write_episodes(folder, result.episodes, overwrite=True, extra_info={"collection": collection})
     return result.episodes
 
 
@@ -102,7 +109,8 @@ def pretrain(out: str | Path, tasks: list[str], config: PretrainConfig, model_co
     started = time.time()
     episodes: list[Episode] = []
     for task in tqdm(tasks, desc="demos", unit="task", disable=quiet):
-        episodes += collect_task_demos(out, task, config.demos_per_task, seed, env_config, family)
+        episodes += collect_task_demos(out, task, config.demos_per_task, seed, env_config, family,
+                                       config.expert_noise_std)
     collect_seconds = time.time() - started
 
     # 2. Multi-task flow matching.
@@ -136,19 +144,20 @@ def pretrain(out: str | Path, tasks: list[str], config: PretrainConfig, model_co
         atomic_write_json(path, result)
         results[task] = result
 
-    report = build_report(out, tasks, eval_tasks, results, trainer, data, len(episodes), collect_seconds, command)
+    report = build_report(out, tasks, eval_tasks, results, trainer, data, len(episodes), collect_seconds, command,
+                          config.expert_noise_std)
     return report
 
 
 def build_report(out: Path, tasks, eval_tasks, results, trainer: FlowTrainer, data: ChunkDataset, num_episodes: int,
-                 collect_seconds: float, command: str) -> dict[str, Any]:
+                 collect_seconds: float, command: str, expert_noise_std: float = 0.0) -> dict[str, Any]:
     metrics = read_metrics(out / "train")
     train_rates = [results[t]["success_rate"] for t, kind in eval_tasks if kind == "train"]
     zero_rates = [results[t]["success_rate"] for t, kind in eval_tasks if kind == "zero-shot"]
     size = (out / "policy" / "model.safetensors").stat().st_size
     report = {
         "command": command, "date": time.strftime("%Y-%m-%d"), "machine": f"{platform.machine()}, {torch.get_num_threads()} torch threads",
-        "tasks": tasks, "demonstrations": num_episodes, "samples": len(data),
+        "tasks": tasks, "demonstrations": num_episodes, "expert_noise_std": expert_noise_std, "samples": len(data),
         "collect_seconds": round(collect_seconds, 1), "train_seconds": round(trainer.seconds, 1),
         "steps": trainer.step, "final_loss": metrics[-1]["loss"] if metrics else None,
         "checkpoint_bytes": size, "parameters": sum(p.numel() for p in trainer.model.parameters()),
@@ -161,7 +170,8 @@ def build_report(out: Path, tasks, eval_tasks, results, trainer: FlowTrainer, da
     atomic_write_json(out / "report.json", report)
     lines = ["# Pretraining report", "", f"Command: `{command}`", "",
              f"- date {report['date']}, machine {report['machine']}",
-             f"- {len(tasks)} tasks, {num_episodes} demonstrations, {len(data)} (state, chunk) samples; demos collected in {collect_seconds / 60:.1f} min",
+             f"- {len(tasks)} tasks, {num_episodes} demonstrations, {len(data)} (state, chunk) samples; demos collected in {collect_seconds / 60:.1f} min"
+             + (f" with expert action noise std {expert_noise_std} (held per chunk)" if expert_noise_std else ""),
              f"- {trainer.step} steps in {trainer.seconds / 60:.1f} min of training; final loss {report['final_loss']:.4f}"
              if report["final_loss"] is not None else "- no training steps logged",
              f"- {report['parameters']:,} parameters, checkpoint {size / 1e6:.1f} MB",
