@@ -1,8 +1,8 @@
 """How much does a flow policy's chunk depend on its initial noise? (What DSRL steers and B_warm's action variety.)
 
-At states from a run's replay (or a demonstration dataset), sample the policy from many noises per state and report the std of the chunk across
-noises (mean over states and values) beside the std of the mean chunk across states, and the change between the
-all -1 and all +1 noises.
+At states from a run's replay (or a demonstration dataset), sample the policy from many noises per state and report
+the std of the chunk across noises (mean over states and values) beside the std of the mean chunk across states, and
+the change between the all -1 and all +1 noises.
 
 Run:  python benchmarks/noise_sensitivity.py --replay RUN/state/replay --task TASK --policy POLICY [--policy POLICY2 ...]
       python benchmarks/noise_sensitivity.py --demos DEMOS --task TASK --policy POLICY ...  (states of demonstrations)
