@@ -140,6 +140,51 @@ def test_the_meta_world_layout_is_the_default_and_the_shipped_checkpoints():
     assert GeneralistPolicy.load(DEFAULT_GENERALIST).config == GeneralistConfig()
 
 
+def test_each_family_names_its_shipped_generalist_and_one_not_shipped_is_one_sentence(tmp_path, monkeypatch):
+    from midas.envs.registry import FAMILIES
+    from midas.policies import folders
+
+    assert set(folders.SHIPPED_GENERALISTS) == set(folders.PRETRAIN_TASKS) == set(FAMILIES)  # every family's
+    assert folders.SHIPPED_GENERALISTS == {"metaworld": folders.CHECKPOINTS / "generalist-ml45",
+                                           "libero": folders.CHECKPOINTS / "generalist-libero"}
+    assert folders.default_generalist("metaworld") == folders.DEFAULT_GENERALIST  # the name kept for old code
+    assert folders.policy_folder() == folders.DEFAULT_GENERALIST  # no path and no task: Meta-World's, as before
+    shipped = tmp_path / "generalist-libero"
+    monkeypatch.setitem(folders.SHIPPED_GENERALISTS, "libero", shipped)  # not shipped yet, wherever this runs
+    for flag in ("--base", "--policy"):
+        with pytest.raises(MidasError) as error:
+            folders.default_generalist("libero", flag)
+        assert str(error.value) == (f"midas ships no generalist of the libero family yet (no config.json in"
+                                    f" {str(shipped)!r}): expected {flag} a generalist pretrained on its tasks"
+                                    " (`midas pretrain --tasks LIBERO-Object,LIBERO-Spatial`).")
+    with pytest.raises(MidasError, match=r"^midas ships no generalist of the acme family yet: expected --base a"
+                                         r" generalist pretrained on its tasks \(`midas pretrain --tasks TASKS`\)\.$"):
+        folders.default_generalist("acme")
+    vector = torch.nn.functional.normalize(torch.ones(384), dim=0)
+    GeneralistPolicy(libero_config(), InstructionEncoder({"put both moka pots on the stove": vector})).save(shipped)
+    assert folders.default_generalist("libero") == shipped  # once it ships, the LIBERO default is its folder
+    assert GeneralistPolicy.load(folders.default_generalist("libero")).noise_shape == (10, 7)
+
+
+def test_a_shipped_generalist_is_named_by_its_family_and_a_bare_default_is_meta_world(tmp_path, monkeypatch):
+    from midas.policies import folders
+
+    monkeypatch.setitem(folders.SHIPPED_GENERALISTS, "libero", tmp_path / "generalist-libero")
+    for family in ("metaworld", "libero"):
+        reference = folders.shipped_reference(family)
+        assert folders.reference_family(reference) == family
+        assert folders.shipped_folder(reference) == folders.SHIPPED_GENERALISTS[family]
+        assert folders.folder_reference(folders.SHIPPED_GENERALISTS[family]) == reference
+    assert folders.shipped_reference("metaworld") == "default"  # what folders written before LIBERO's say
+    assert folders.shipped_reference("libero") == "default:libero"
+    for path in ("../../base", "/runs/bc/policy", "default-base", "default:"):  # paths, not shipped generalists
+        assert folders.reference_family(path) is None and folders.shipped_folder(path) is None
+    assert folders.folder_reference(tmp_path) is None
+    with pytest.raises(MidasError, match=r"^The base 'default:acme' names the shipped generalist of the acme family:"
+                                         r" expected one of \['libero', 'metaworld'\]"):
+        folders.shipped_folder("default:acme")
+
+
 def test_the_layout_round_trips_through_save_and_load(tmp_path, encoder):
     policy = GeneralistPolicy(libero_config(), encoder)
     policy.set_state_normalization(torch.linspace(-1, 1, 114), torch.full((114,), 0.5))

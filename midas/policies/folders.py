@@ -1,5 +1,5 @@
 """What a policy folder is, read without loading it: its ``config.json`` type, where a run folder keeps its policy,
-and the shipped generalist's folder.
+and the shipped generalists' folders (one per environment family, where midas ships one).
 
 Nothing here imports torch, peft or the agents: the checks that only read a folder's type (``midas.inputs``) and the
 policy formats (``generalist.model``, ``stage1_policy``, ``algos.stage2_policy``) import it, and the registry that
@@ -15,7 +15,18 @@ from typing import Any
 
 from midas.errors import MidasError, reason
 
-DEFAULT_GENERALIST = Path(__file__).resolve().parent / "checkpoints" / "generalist-ml45"
+CHECKPOINTS = Path(__file__).resolve().parent / "checkpoints"
+
+SHIPPED_GENERALISTS: dict[str, Path] = {"metaworld": CHECKPOINTS / "generalist-ml45",
+                                        "libero": CHECKPOINTS / "generalist-libero"}
+"""Environment family name -> the folder of the generalist midas ships for it: the default base of a task of that
+family when no ``--base`` is given. LIBERO's folder is not in the package yet: :func:`default_generalist` says so."""
+
+PRETRAIN_TASKS = {"metaworld": "ML45-train", "libero": "LIBERO-Object,LIBERO-Spatial"}
+"""Family name -> the ``midas pretrain --tasks`` that makes its generalist (what to run where none is shipped)."""
+
+DEFAULT_GENERALIST = SHIPPED_GENERALISTS["metaworld"]
+"""The Meta-World generalist: what a policy path of None meant before other families (kept for code that names it)."""
 
 GENERALIST_TYPE = "midas-generalist"  # a generalist checkpoint: midas pretrain, or the shipped one
 STAGE1_TYPE = "midas-stage1"  # pi_base^K: LoRA adapters and head on a generalist (midas bc, midas filtered-bc)
@@ -27,10 +38,59 @@ result (the Stage II policy) in ``stage2/policy/``. A run folder's own config.js
 run's settings, not a policy: the policy inside comes first."""
 
 
+def default_generalist(family: str, flag: str = "--base") -> Path:
+    """The folder of the generalist midas ships for ``family``; where it ships none, one sentence that says to pass
+    ``flag`` a generalist pretrained on the family's tasks."""
+    folder = SHIPPED_GENERALISTS.get(family)
+    if folder is not None and (folder / "config.json").exists():
+        return folder
+    where = f" (no config.json in {str(folder)!r})" if folder is not None else ""
+    tasks = f"--tasks {PRETRAIN_TASKS[family]}" if family in PRETRAIN_TASKS else "--tasks TASKS"
+    raise MidasError(f"midas ships no generalist of the {family} family yet{where}: expected {flag} a generalist"
+                     f" pretrained on its tasks (`midas pretrain {tasks}`).")
+
+
+SHIPPED_REFERENCE = "default"
+"""How a policy folder's config.json names a shipped generalist as its base instead of by path: ``default`` alone is
+Meta-World's (as folders written before there were other families say), ``default:<family>`` another family's."""
+
+
+def shipped_reference(family: str) -> str:
+    """The base reference a policy folder writes for ``family``'s shipped generalist."""
+    return SHIPPED_REFERENCE if family == "metaworld" else f"{SHIPPED_REFERENCE}:{family}"
+
+
+def reference_family(reference: str) -> str | None:
+    """The family whose shipped generalist a base reference names, or None where it names a path."""
+    if reference == SHIPPED_REFERENCE:
+        return "metaworld"
+    prefix, colon, family = reference.partition(":")
+    return family if prefix == SHIPPED_REFERENCE and colon and family else None
+
+
+def shipped_folder(reference: str) -> Path | None:
+    """The shipped generalist's folder a base reference names (present or not: the caller says what is missing), or
+    None where the reference is a path; a family midas ships none of is refused in one sentence."""
+    family = reference_family(reference)
+    if family is None:
+        return None
+    if family not in SHIPPED_GENERALISTS:
+        raise MidasError(f"The base {reference!r} names the shipped generalist of the {family} family: expected one of"
+                         f" {sorted(SHIPPED_GENERALISTS)} (the families midas ships a generalist for).")
+    return SHIPPED_GENERALISTS[family]
+
+
+def folder_reference(folder: Path) -> str | None:
+    """The base reference of ``folder`` where it is a shipped generalist's folder, else None."""
+    found = [family for family, shipped in SHIPPED_GENERALISTS.items() if Path(folder).resolve() == shipped.resolve()]
+    return shipped_reference(found[0]) if found else None
+
+
 def policy_folder(path: str | Path | None = None) -> Path:
     """The folder holding the policy's config.json: the policy of a run folder (``RUN_POLICIES``), or ``path`` itself;
-    with no path, the shipped generalist."""
-    given = Path(path) if path is not None else DEFAULT_GENERALIST
+    with no path, the shipped Meta-World generalist (a command that knows its task passes its family's,
+    ``inputs.base_or_default``)."""
+    given = Path(path) if path is not None else SHIPPED_GENERALISTS["metaworld"]
     found = [folder for folder in (*(given / sub for sub in RUN_POLICIES), given) if (folder / "config.json").exists()]
     folder = found[0] if found else given
     if not found:
