@@ -197,7 +197,7 @@ def validate(config: BenchConfig) -> BenchConfig:
     """Resolve names and check every input before anything is written."""
     from midas.config import apply_overrides, get_preset
     from midas.envs.registry import env_spec, find_task, resolve_tasks, with_task_family
-    from midas.inputs import check_fits
+    from midas.inputs import base_or_default, check_fits
     from midas.policies.folders import policy_meta
 
     specs = {name: method_spec(name) for name in config.methods}
@@ -207,9 +207,10 @@ def validate(config: BenchConfig) -> BenchConfig:
     for name in config.methods:
         apply_overrides(get_preset(config.preset), [*config.overrides, *specs[name].overrides])
     env = apply_overrides(get_preset(config.preset), config.overrides).env
-    base = policy_meta(config.base).get("config")  # every method sits on the base: refuse one of another family now
     for task in config.tasks:
         find_task(task)[0].parse_reset(config.reset, task)
+        # every method sits on the base (with no --base, the task's family's shipped one): refuse a misfit now
+        base = policy_meta(base_or_default(config.base, task)).get("config")
         if isinstance(base, dict):
             check_fits(f"--base {config.base or 'the shipped generalist'}", base.get("state_dim"),
                        (base.get("chunk_size"), base.get("action_dim")), task, env_spec(with_task_family(env, task)))

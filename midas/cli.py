@@ -217,8 +217,8 @@ def cmd_bc(args: BcArgs) -> int:
 
     from midas.data.episodes import read_episodes
     from midas.envs.registry import env_spec, find_task
-    from midas.inputs import (GENERALIST_TYPE, as_json, check_base, check_demos, check_fits, demos_fingerprint,
-                              policy_fingerprint)
+    from midas.inputs import (GENERALIST_TYPE, as_json, base_or_default, check_base, check_demos, check_fits,
+                              demos_fingerprint, policy_fingerprint)
     from midas.io import atomic_write_json
     from midas.locks import run_lock
     from midas.policies.generalist.model import GeneralistConfig
@@ -237,13 +237,14 @@ def cmd_bc(args: BcArgs) -> int:
         check_fits("--from-scratch (the generalist's architecture)", scratch.state_dim,
                    (scratch.chunk_size, scratch.action_dim), task.name, env_spec(config.env))
     else:
-        base = check_base(args.base, task.name, kind=GENERALIST_TYPE).get("config", {})
+        base_path = base_or_default(args.base, task.name)
+        base = check_base(base_path, task.name, kind=GENERALIST_TYPE).get("config", {})
         check_fits(f"--base {args.base or 'the shipped generalist'}", base.get("state_dim"),
                    (base.get("chunk_size"), base.get("action_dim")), task.name, env_spec(config.env))
     out = Path(args.out)
     record = as_json({"run": "bc", "task": task.name, "demos": args.demos, "num_demos": len(episodes),
                       "demo_seeds": [ep.seed for ep in episodes], "demos_sha256": demos_fingerprint(episodes),
-                      "base": args.base, "base_sha256": None if args.from_scratch else policy_fingerprint(args.base),
+                      "base": args.base, "base_sha256": None if args.from_scratch else policy_fingerprint(base_path),
                       "from_scratch": args.from_scratch, "seed": args.seed, "preset": args.preset,
                       "set": list(args.set) or None, "steps": args.steps, "lr": args.lr,
                       "stage1": dataclasses.asdict(stage1)})
@@ -395,7 +396,7 @@ def _read_demos(args: RunInputs):
 
 def cmd_rl(args: RlArgs) -> int:
     from midas.algos.online import check_stage2
-    from midas.inputs import check_base, demos_fingerprint, policy_fingerprint
+    from midas.inputs import base_or_default, check_base, demos_fingerprint, policy_fingerprint
     from midas.locks import run_lock
     from midas.policies.loading import load_policy
 
@@ -406,12 +407,13 @@ def cmd_rl(args: RlArgs) -> int:
                          " --set stage2.online_env_steps=N).")
     _resume_args(args, "rl")
     episodes = _read_demos(args)
-    check_base(args.base, args.task)
-    policy = load_policy(args.base)
+    base = base_or_default(args.base, args.task)  # run.json keeps args.base: a resume finds the same default
+    check_base(base, args.task)
+    policy = load_policy(base)
     config = _config(args.preset, args.set, args.task)
     _check_policy_fits(policy, f"--base {args.base or 'the shipped generalist'}", args.task, config)
     check_stage2(policy, config)
-    inputs = {"demos_sha256": demos_fingerprint(episodes), "base_sha256": policy_fingerprint(args.base)}
+    inputs = {"demos_sha256": demos_fingerprint(episodes), "base_sha256": policy_fingerprint(base)}
     with run_lock(Path(args.out), "rl"):
         _start_run(args, "rl", inputs)
         if args.online_env_steps is not None:
@@ -433,7 +435,7 @@ def cmd_adapt(args: AdaptArgs) -> int:
     from midas.envs.experts import collect_demonstrations
     from midas.envs.registry import get_family, make_env
     from midas.evaluation import EVAL_SEED_OFFSET, evaluate
-    from midas.inputs import GENERALIST_TYPE, check_base, demos_fingerprint, policy_fingerprint
+    from midas.inputs import GENERALIST_TYPE, base_or_default, check_base, demos_fingerprint, policy_fingerprint
     from midas.io import atomic_write_json
     from midas.locks import run_lock
     from midas.policies.loading import load_policy
@@ -447,11 +449,13 @@ def cmd_adapt(args: AdaptArgs) -> int:
     if collect and int(args.demos) < 1:
         raise MidasError(f"--demos is {args.demos}: expected K >= 1 demonstrations to collect, or a dataset folder.")
     given = None if collect else _read_demos(args)  # demonstrations of another task fail here, not after Stage I
-    check_base(args.base, args.task, kind=GENERALIST_TYPE)
-    base = load_policy(args.base)
+    base_path = base_or_default(args.base, args.task)
+    check_base(base_path, args.task, kind=GENERALIST_TYPE)
+    base = load_policy(base_path)
     _check_policy_fits(base, f"--base {args.base or 'the shipped generalist'}", args.task, config)
     check_stage2(base, config)  # Stage I keeps the generalist's embedding and chunk shape
-    inputs = {"demos_sha256": None if collect else demos_fingerprint(given), "base_sha256": policy_fingerprint(args.base)}
+    inputs = {"demos_sha256": None if collect else demos_fingerprint(given),
+              "base_sha256": policy_fingerprint(base_path)}
     from midas.algos.stage1 import train_stage1  # peft: seconds to import, after the checks
 
     with contextlib.ExitStack() as locks:
@@ -568,14 +572,15 @@ def cmd_eval(args: EvalArgs) -> int:
     from midas.config import EnvConfig
     from midas.envs.registry import env_spec, find_task
     from midas.evaluation import evaluate
-    from midas.inputs import check_fits, policy_shapes
+    from midas.inputs import base_or_default, check_fits, policy_shapes
     from midas.io import atomic_write_json
     from midas.locks import is_run_folder, run_lock
+    from midas.policies.folders import shipped_reference
     from midas.policies.loading import load_policy
     from midas.provenance import finish
 
-    policy = load_policy(args.policy)
-    family, task = find_task(args.task)  # the task name picks the family
+    family, task = find_task(args.task)  # the task name picks the family, and the generalist with no --policy
+    policy = load_policy(base_or_default(args.policy, task.name, flag="--policy"))
     env_config = EnvConfig(chunk_size=policy.chunk_size, max_episode_steps=args.max_steps, family=family.name)
     check_fits(f"--policy {args.policy or 'the shipped generalist'}", *policy_shapes(policy), task.name,
                env_spec(env_config))
@@ -583,8 +588,9 @@ def cmd_eval(args: EvalArgs) -> int:
     with run_lock(Path(args.json).parent, "eval") if into_run else contextlib.nullcontext():
         result = evaluate(policy, task.name, args.episodes, args.reset, args.seed, env_config,
                           instruction=args.instruction, num_envs=args.num_envs, quiet=args.quiet)
-        data = result.to_dict() | {"policy": args.policy or "default", "max_steps": args.max_steps,
-                                   "num_envs": args.num_envs, "provenance": finish(args.provenance)}
+        data = result.to_dict() | {"policy": args.policy or shipped_reference(family.name),
+                                   "max_steps": args.max_steps, "num_envs": args.num_envs,
+                                   "provenance": finish(args.provenance)}
         if args.json:
             atomic_write_json(Path(args.json), data)
     lo, hi = result.ci95

@@ -162,7 +162,7 @@ class BcArgs(TensorBoard, RecordsProvenance, Quiet, Seed, Overrides, Preset, Com
     out: str
     """run folder (OUT/policy is pi_base^K); running again on it resumes"""
     base: str | None = None
-    """base generalist checkpoint (default: the shipped one)"""
+    """base generalist checkpoint (default: the one shipped for the task's family)"""
     steps: int | None = None
     """override the preset's training steps"""
     lr: float | None = None
@@ -178,7 +178,7 @@ class EvalArgs(RecordsProvenance, Quiet, Command):
     name: ClassVar[str] = "eval"
     policy: str | None = None
     """policy folder, or the run folder of a finished midas pretrain, bc, rl, adapt or filtered-bc (a Stage II run
-    acts as its final evaluation did); default: the shipped generalist"""
+    acts as its final evaluation did); default: the generalist shipped for the task's family"""
     task: str
     """task name, Meta-World or LIBERO (the name picks the env family)"""
     episodes: int = 50
@@ -226,7 +226,8 @@ class RlArgs(RunInputs, Command):
 
     name: ClassVar[str] = "rl"
     base: str | None = None
-    """pi_base^K: a midas bc run or policy folder (default: the shipped generalist, i.e. the no-Stage-I ablation)"""
+    """pi_base^K: a midas bc run or policy folder (default: the generalist shipped for the task's family, i.e. the
+    no-Stage-I ablation)"""
     online_env_steps: Annotated[int | None, arg(metavar="N")] = None
     """with --resume: continue the run, finished or not, to N online chunks (keeps final_eval_<chunks>.json)"""
 
@@ -237,7 +238,7 @@ class AdaptArgs(RunInputs, Command):
 
     name: ClassVar[str] = "adapt"
     base: str | None = None
-    """base generalist checkpoint (default: the shipped one)"""
+    """base generalist checkpoint (default: the one shipped for the task's family)"""
     demos: str | None = "1"
     """K (collect K scripted demonstrations) or a dataset folder"""
 
@@ -271,7 +272,7 @@ class BenchArgs(TensorBoard, Quiet, Overrides, Preset, Reset, Command):
     num_demos: int = 1
     """K demonstrations per (task, seed)"""
     base: str | None = None
-    """base generalist checkpoint (default: the shipped one)"""
+    """base generalist checkpoint (default: the one shipped for the task's family)"""
     episodes: int = 50
     """evaluation episodes of every reported number"""
     workers: int = 2

@@ -18,7 +18,7 @@ from typing import Any
 
 from midas.data.episodes import Episode
 from midas.errors import MidasError
-from midas.policies.folders import GENERALIST_TYPE, STAGE1_TYPE, policy_folder, policy_meta
+from midas.policies.folders import GENERALIST_TYPE, STAGE1_TYPE, default_generalist, policy_folder, policy_meta
 
 
 def demos_fingerprint(episodes: Sequence[Episode]) -> str:
@@ -56,6 +56,16 @@ def check_demos(episodes: Sequence[Episode], task: str, source: str | Path, succ
 BASE_KINDS = {GENERALIST_TYPE: "a generalist checkpoint (the shipped one, or midas pretrain's)",
               STAGE1_TYPE: "a Stage I policy (a midas bc run folder)"}
 """The policies a base can be, in words: what Stage I and II sit on (a Stage II policy is not a base)."""
+
+
+def base_or_default(base: str | Path | None, task: str, flag: str = "--base") -> str | Path:
+    """``base`` as given, or with none the generalist midas ships for ``task``'s family (``folders.default_generalist``:
+    one sentence naming ``flag`` where it ships none), so that a LIBERO task never falls back on Meta-World's."""
+    if base is not None:
+        return base
+    from midas.envs.registry import find_task  # imports mujoco: only where a default must be found
+
+    return default_generalist(find_task(task)[0].name, flag)
 
 
 def check_base(base: str | Path | None, task: str, flag: str = "--base",

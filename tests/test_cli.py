@@ -136,36 +136,56 @@ def libero_demos(tmp_path_factory):
 
 GENERALIST_ON_LIBERO = ("takes 39-d states and makes chunks of shape (10, 4): expected 114-d states and chunks of"
                         " shape (10, 7) for 'libero-10-0', a task of the libero family")
+NO_LIBERO_GENERALIST = ("midas ships no generalist of the libero family yet (no config.json in {folder!r}): expected"
+                        " {flag} a generalist pretrained on its tasks (`midas pretrain --tasks"
+                        " LIBERO-Object,LIBERO-Spatial`).")
 
 
 @pytest.mark.parametrize("argv, message", [
     (["demos", "--task", "libero-10-0", "--reset", "near:0.02", "--out", "{tmp}/out"], "is not a LIBERO reset"),
     (["demos", "--task", "libero-10-10", "--out", "{tmp}/out"], "Unknown task 'libero-10-10': expected a Meta-World"),
-    (["bc", "--task", "libero-10-0", "--demos", "{demos}", "--out", "{tmp}/out"],
-     "--base the shipped generalist " + GENERALIST_ON_LIBERO),
+    (["bc", "--task", "libero-10-0", "--demos", "{demos}", "--out", "{tmp}/out"], NO_LIBERO_GENERALIST),
+    (["bc", "--task", "libero-10-0", "--demos", "{demos}", "--base", "{meta_world}", "--out", "{tmp}/out"],
+     "--base {meta_world} " + GENERALIST_ON_LIBERO),
     (["bc", "--task", "libero-10-0", "--demos", "{demos}", "--from-scratch", "--out", "{tmp}/out"],
      "--from-scratch (the generalist's architecture) " + GENERALIST_ON_LIBERO),
     (["bc", "--task", "libero-10-0", "--demos", "{demos}", "--set", "env.family=metaworld", "--out", "{tmp}/out"],
      "env.family is 'metaworld' but 'libero-10-0' is a task of the 'libero' family"),
-    (["eval", "--task", "libero-10-0", "--json", "{tmp}/out/eval.json"], "--policy the shipped generalist "
-     + GENERALIST_ON_LIBERO),
-    (["rl", "--task", "libero-10-0", "--demos", "{demos}", "--out", "{tmp}/out"],
-     "--base the shipped generalist " + GENERALIST_ON_LIBERO),
+    (["eval", "--task", "libero-10-0", "--json", "{tmp}/out/eval.json"], NO_LIBERO_GENERALIST),
+    (["eval", "--policy", "{meta_world}", "--task", "libero-10-0", "--json", "{tmp}/out/eval.json"],
+     "--policy {meta_world} " + GENERALIST_ON_LIBERO),
+    (["rl", "--task", "libero-10-0", "--demos", "{demos}", "--out", "{tmp}/out"], NO_LIBERO_GENERALIST),
+    (["rl", "--task", "libero-10-0", "--demos", "{demos}", "--base", "{meta_world}", "--out", "{tmp}/out"],
+     "--base {meta_world} " + GENERALIST_ON_LIBERO),
     (["rl", "--task", "libero-10-0", "--demos", "{demos}", "--reset", "fixed:50", "--out", "{tmp}/out"],
      "Reset 'fixed:50' is not a LIBERO reset"),
-    (["adapt", "--task", "libero-10-0", "--out", "{tmp}/out"], "--base the shipped generalist " + GENERALIST_ON_LIBERO),
-    (["bench", "--tasks", "LIBERO-10", "--out", "{tmp}/out", "--runs", "{tmp}/out/runs"],
-     "--base the shipped generalist " + GENERALIST_ON_LIBERO),
+    (["adapt", "--task", "libero-10-0", "--out", "{tmp}/out"], NO_LIBERO_GENERALIST),
+    (["adapt", "--task", "libero-10-0", "--base", "{meta_world}", "--out", "{tmp}/out"],
+     "--base {meta_world} " + GENERALIST_ON_LIBERO),
+    (["bench", "--tasks", "LIBERO-10", "--out", "{tmp}/out", "--runs", "{tmp}/out/runs"], NO_LIBERO_GENERALIST),
+    (["bench", "--tasks", "door-lock,libero-10-0", "--out", "{tmp}/out", "--runs", "{tmp}/out/runs"],
+     NO_LIBERO_GENERALIST),  # each task on its family's default: Meta-World's fits door-lock, LIBERO has none
+    (["bench", "--tasks", "LIBERO-10", "--base", "{meta_world}", "--out", "{tmp}/out", "--runs", "{tmp}/out/runs"],
+     "--base {meta_world} " + GENERALIST_ON_LIBERO),
 ])
-def test_libero_tasks_reach_every_command_and_a_meta_world_policy_is_refused(tmp_path, libero_demos, capsys, argv,
-                                                                             message):
-    """The task name picks the LIBERO family in demos, bc, eval, rl and bench: its resets parse, and the shipped
-    (Meta-World) generalist is refused in one sentence before anything is written or any LIBERO env is built."""
-    argv = [a.format(demos=libero_demos, tmp=tmp_path) for a in argv]
+def test_libero_tasks_reach_every_command_and_a_meta_world_policy_is_refused(tmp_path, libero_demos, capsys,
+                                                                             monkeypatch, argv, message):
+    """The task name picks the LIBERO family in demos, bc, eval, rl and bench: its resets parse; with no --base the
+    default is LIBERO's shipped generalist, refused in one sentence while midas ships none (here: a folder holding
+    none), and the Meta-World generalist given as --base is refused in one sentence, before anything is written or
+    any LIBERO env is built."""
+    from midas.policies import folders
+
+    absent = tmp_path / "generalist-libero"
+    monkeypatch.setitem(folders.SHIPPED_GENERALISTS, "libero", absent)
+    meta_world = str(folders.DEFAULT_GENERALIST)
+    argv = [a.format(demos=libero_demos, tmp=tmp_path, meta_world=meta_world) for a in argv]
     assert main([*argv, "--quiet"]) == 2
     err = capsys.readouterr().err
-    assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
-    assert not (tmp_path / "out").exists()
+    flag = "--policy" if argv[0] == "eval" else "--base"
+    assert message.format(folder=str(absent), flag=flag, meta_world=meta_world) in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists() and not absent.exists()
 
 
 @pytest.fixture(scope="module")
@@ -212,6 +232,50 @@ def test_a_libero_generalist_is_a_base_on_libero_tasks(tmp_path, libero_base, li
         check_stage2(policy, config)
     validate(BenchConfig(tasks=["libero-10-0", "libero-10-3"], methods=["zero-shot", "bc", "midas"], seeds=[0],
                          out=tmp_path / "bench", runs=tmp_path / "runs", base=str(libero_base)))
+
+
+def test_a_shipped_libero_generalist_is_the_default_base_of_libero_tasks(tmp_path, libero_base, libero_demos,
+                                                                        monkeypatch):
+    """Once midas ships a LIBERO generalist (here: the tiny one standing in for it), bc, rl, adapt, eval and bench on a
+    LIBERO task with no --base take it, Meta-World tasks keep Meta-World's, and Stage I names it "default:libero"."""
+    from midas.algos.online import check_stage2
+    from midas.bench import BenchConfig, validate
+    from midas.cli import _check_policy_fits, _config
+    from midas.inputs import base_or_default, policy_fingerprint
+    from midas.policies import folders
+    from midas.policies.loading import load_policy
+    from midas.policies.stage1_policy import stage1_base
+
+    monkeypatch.setitem(folders.SHIPPED_GENERALISTS, "libero", libero_base)
+    assert base_or_default(None, "libero-10-0") == libero_base
+    assert base_or_default(None, "door-lock") == folders.DEFAULT_GENERALIST
+    assert base_or_default("elsewhere", "libero-10-0") == "elsewhere"
+    out = tmp_path / "bc"
+    assert main(["bc", "--task", "libero-10-0", "--demos", str(libero_demos), "--steps", "2", "--out", str(out),
+                 "--quiet"]) == 0
+    meta = json.loads((out / "policy/config.json").read_text())
+    assert meta["base"] == "default:libero" and stage1_base(out / "policy", meta) == libero_base
+    assert json.loads((out / "run.json").read_text())["base_sha256"] == policy_fingerprint(libero_base)
+    assert load_policy(out).noise_shape == (10, 7)
+    config = _config("cpu", [], "libero-10-0")
+    policy = load_policy(base_or_default(None, "libero-10-0"))  # midas rl's and adapt's checks with no --base
+    _check_policy_fits(policy, "--base the shipped generalist", "libero-10-0", config)
+    check_stage2(policy, config)
+    validate(BenchConfig(tasks=["door-lock", "libero-10-0"], methods=["zero-shot", "bc", "midas"], seeds=[0],
+                         out=tmp_path / "bench", runs=tmp_path / "runs"))  # each task on its family's generalist
+
+
+def test_stage1_on_the_shipped_meta_world_generalist_still_names_it_default(tmp_path, tiny_base, door_unlock_demos,
+                                                                            monkeypatch):
+    from midas.policies import folders
+    from midas.policies.loading import load_policy
+
+    monkeypatch.setitem(folders.SHIPPED_GENERALISTS, "metaworld", tiny_base)  # standing in for the shipped one
+    out = tmp_path / "bc"
+    assert main(["bc", "--task", "door-unlock", "--demos", str(door_unlock_demos), "--steps", "2", "--out", str(out),
+                 "--quiet"]) == 0
+    assert json.loads((out / "policy/config.json").read_text())["base"] == "default"  # as before LIBERO's
+    assert load_policy(out).noise_shape == (10, 4)
 
 
 @pytest.mark.parametrize("argv, task", [

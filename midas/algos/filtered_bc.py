@@ -26,6 +26,7 @@ from typing import Any
 from tqdm import tqdm
 
 from midas.algos.stage1 import make_trainable
+from midas.policies.folders import shipped_folder
 from midas.policies.stage1_policy import load_stage1, save_stage1_policy, stage1_base
 from midas.config import Config, FlowTrainConfig
 from midas.data.episodes import Episode, read_episodes, write_episodes
@@ -145,7 +146,8 @@ class FilteredBCRun:
         trainer.use_final_weights()
         policy.eval()
         meta = json.loads((self.policy_folder() / "config.json").read_text())
-        if r == 0 and meta.get("base") not in (None, "default"):  # the copy lives elsewhere: name the base absolutely
+        if r == 0 and meta.get("base") is not None and shipped_folder(meta["base"]) is None:
+            # a base given by path: the copy lives elsewhere, so name the base absolutely
             meta["base"] = str(stage1_base(self.stage1_folder, meta).resolve())
         meta.update({"filtered_bc_round": r + 1, "demonstrations": len(self.demos) + len(kept),
                      "steps": meta.get("steps", 0) + trainer.step, "provenance": finish(self.provenance)})

@@ -17,7 +17,8 @@ import torch
 from midas.config import StageIConfig
 from midas.data.episodes import Episode
 from midas.flow_training import ChunkDataset, FlowTrainer, plot_loss
-from midas.policies.folders import DEFAULT_GENERALIST, STAGE1_TYPE
+from midas.envs.registry import tasks_family
+from midas.policies.folders import DEFAULT_GENERALIST, STAGE1_TYPE, default_generalist, shipped_reference
 from midas.policies.generalist.model import GeneralistConfig, GeneralistPolicy
 from midas.policies.language import InstructionEncoder
 from midas.policies.stage1_policy import (FORMAT_VERSION, add_lora, file_sha256, head_parameters,
@@ -28,11 +29,13 @@ from midas.provenance import finish
 def train_stage1(base_path: Path | None, episodes: list[Episode], config: StageIConfig, out: str | Path, seed: int,
                  quiet: bool = False, provenance: dict[str, Any] | None = None,
                  tensorboard: bool = False) -> GeneralistPolicy:
-    """Fine-tune the base checkpoint on ``episodes``; write ``OUT/policy`` (resumable through ``OUT/train``)."""
+    """Fine-tune the base checkpoint (with none, the generalist shipped for the demonstrations' family) on
+    ``episodes``; write ``OUT/policy`` (resumable through ``OUT/train``)."""
     out = Path(out)
-    base_folder = Path(base_path) if base_path is not None else DEFAULT_GENERALIST
-    policy = GeneralistPolicy.load(base_folder)
     tasks = sorted({ep.task for ep in episodes})
+    family = tasks_family(tasks).name if base_path is None else None
+    base_folder = Path(base_path) if base_path is not None else default_generalist(family)
+    policy = GeneralistPolicy.load(base_folder)
     torch.manual_seed(seed)
     add_lora(policy, config)
     data = ChunkDataset.from_episodes(episodes, policy.chunk_size)
@@ -40,7 +43,7 @@ def train_stage1(base_path: Path | None, episodes: list[Episode], config: StageI
     trainer.train(desc=f"stage I {','.join(tasks)}", quiet=quiet)
     trainer.use_final_weights()
     meta = {"type": STAGE1_TYPE, "format_version": FORMAT_VERSION,
-            "base": "default" if base_path is None else str(base_path),
+            "base": shipped_reference(family) if base_path is None else str(base_path),
             "base_sha256": file_sha256(base_folder / "model.safetensors"),
             "stage1": dataclasses.asdict(config), "tasks": tasks, "demonstrations": len(episodes),
             "demo_seeds": [ep.seed for ep in episodes], "seed": seed, "steps": trainer.step,

@@ -24,7 +24,7 @@ from safetensors.torch import load_file, save_file
 from midas.config import FIELD_RANGES, Config, StageIConfig
 from midas.errors import MidasError, reason
 from midas.io import atomic_directory, atomic_write_json
-from midas.policies.folders import DEFAULT_GENERALIST, check_weights, policy_meta, weights_record
+from midas.policies.folders import check_weights, policy_meta, shipped_folder, weights_record
 from midas.policies.generalist.model import MAX_SIZE, GeneralistPolicy
 
 FORMAT_VERSION = 1
@@ -72,10 +72,12 @@ def save_stage1_policy(policy: GeneralistPolicy, meta: dict[str, Any], folder: P
 
 
 def stage1_base(folder: Path, meta: dict[str, Any]) -> Path:
-    """The base checkpoint a Stage I policy's config.json names: the shipped generalist ("default"), or the path
-    midas bc was given, relative to the working directory it ran in, else to the policy folder."""
-    if meta["base"] == "default":
-        return DEFAULT_GENERALIST
+    """The base checkpoint a Stage I policy's config.json names: a shipped generalist ("default" for Meta-World's,
+    "default:<family>" for another's), or the path midas bc was given, relative to the working directory it ran in,
+    else to the policy folder."""
+    shipped = shipped_folder(meta["base"])
+    if shipped is not None:
+        return shipped
     base = Path(meta["base"])
     return folder / base if not base.is_absolute() and not base.exists() else base
 
