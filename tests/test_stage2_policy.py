@@ -130,6 +130,37 @@ def test_a_base_that_moved_or_changed_is_refused(copy, tmp_path):
                                f" {str(copy / 'run/policy')!r} was trained on: expected weights with fingerprint")
 
 
+@pytest.mark.parametrize("family, reference", [("metaworld", "default"), ("libero", "default:libero")])
+def test_a_shipped_base_is_named_by_its_family_and_loads_back(finished, door_unlock_demo, tmp_path, monkeypatch,
+                                                              family, reference):
+    from midas.algos.stage2_policy import save_stage2_policy
+    from midas.policies import folders
+
+    root, run = finished
+    monkeypatch.setitem(folders.SHIPPED_GENERALISTS, family, root / "base")  # standing in for the shipped one
+    save_stage2_policy(tmp_path / "policy", run.agent, run.config, run.base.policy, run.base_sha256, {})
+    assert policy_meta(tmp_path / "policy")["base"] == reference  # by name: valid wherever midas is installed
+    noise = torch.randn(8, 10, 4, generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(chunks(load_policy(tmp_path / "policy"), door_unlock_demo, noise),
+                               chunks(run.policy(), door_unlock_demo, noise), rtol=0, atol=0)
+
+
+def test_an_old_default_base_is_the_meta_world_generalist(copy, tmp_path, monkeypatch):
+    from midas.policies import folders
+
+    config = copy / "run/policy/config.json"
+    meta = json.loads(config.read_text())
+    config.write_text(json.dumps(meta | {"base": "default"}))  # as Stage II folders were written before LIBERO's
+    monkeypatch.setitem(folders.SHIPPED_GENERALISTS, "libero", copy / "base")  # LIBERO's does not make it LIBERO's
+    refused_load(copy / "run", f"The base policy at {str(folders.DEFAULT_GENERALIST)!r} is not the one")
+    monkeypatch.setitem(folders.SHIPPED_GENERALISTS, "metaworld", copy / "base")
+    assert isinstance(load_policy(copy / "run"), AdaptedPolicy)
+    config.write_text(json.dumps(meta | {"base": "default:libero"}))
+    monkeypatch.setitem(folders.SHIPPED_GENERALISTS, "libero", tmp_path / "absent")  # a LIBERO one gone since
+    refused_load(copy / "run", f"is missing: no policy at {str(tmp_path / 'absent')!r} ('default:libero' from the"
+                               " policy folder)")
+
+
 def test_an_unfinished_run_is_not_a_policy(copy):
     shutil.rmtree(copy / "run/policy")  # as before the run finished: only the run's own config.json
     refused_load(copy / "run", f"{str(copy / 'run/config.json')!r} names no policy type: expected a policy folder, or"

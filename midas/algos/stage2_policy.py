@@ -6,7 +6,8 @@ RUN`` loads it through the registry (``midas.policies.loading``) by its type::
 
     config.json         type midas-stage2, the algorithm and its config section (the agent is rebuilt from it), the
                         chunk shape and embedding size, the base policy folder pi_base^K (its path relative to this
-                        folder, or "default" for the shipped generalist) and that folder's fingerprint
+                        folder, or a shipped generalist's reference: "default" for Meta-World's, "default:libero" for
+                        LIBERO's, ``folders.shipped_reference``) and that folder's fingerprint
                         (``inputs.policy_fingerprint``), the task, seed and online chunks, and the provenance of the
                         invocation that wrote it
     actor.safetensors   what acting needs (``Agent.acting_modules``): the actor; DSRL's acts in pi_base^K's noise space
@@ -32,8 +33,8 @@ from midas.config import Config
 from midas.errors import MidasError, reason
 from midas.inputs import policy_fingerprint
 from midas.io import atomic_directory, atomic_write_json
-from midas.policies.loading import (DEFAULT_GENERALIST, STAGE2_TYPE, check_weights, load_policy, policy_meta,
-                                    weights_record)
+from midas.policies.folders import folder_reference, shipped_folder
+from midas.policies.loading import STAGE2_TYPE, check_weights, load_policy, policy_meta, weights_record
 
 FORMAT_VERSION = 1
 ACTOR_FILE = "actor.safetensors"
@@ -110,7 +111,8 @@ def save_stage2_policy(folder: Path, agent: Agent, config: Config, base_policy, 
     """Write (or atomically replace) a Stage II policy folder: ``record`` (task, seed, ...) joins its config.json."""
     folder, base = Path(folder), Path(base_policy.source_folder).resolve()
     section = AGENT_SECTIONS[config.stage2.algorithm]
-    reference = "default" if base == DEFAULT_GENERALIST.resolve() else os.path.relpath(base, folder.resolve())
+    # a shipped generalist by name, not by path: the folder stays valid wherever midas is installed
+    reference = folder_reference(base) or os.path.relpath(base, folder.resolve())
     meta = {"type": STAGE2_TYPE, "format_version": FORMAT_VERSION, "algorithm": config.stage2.algorithm,
             "config": {section: config.to_dict()[section]}, "chunk_shape": list(base_policy.noise_shape),
             "embed_dim": base_policy.embed_dim, "proprio_state": config.stage2.proprio_state,
@@ -165,7 +167,7 @@ def load_stage2(folder: str | Path) -> AdaptedPolicy:
 
 def _load_base(folder: Path, reference: str, fingerprint: str):
     """pi_base^K as the policy folder names it, refused if it moved or its weights changed."""
-    base = DEFAULT_GENERALIST if reference == "default" else (folder / reference).resolve()
+    base = shipped_folder(reference) or (folder / reference).resolve()  # an old "default": Meta-World's
     if not (base / "config.json").exists():
         raise MidasError(f"The base policy of {str(folder)!r} is missing: no policy at {str(base)!r} ({reference!r}"
                          " from the policy folder): expected pi_base^K where it was when the run finished.")
