@@ -36,7 +36,7 @@ def test_pretraining_on_two_families_is_one_sentence_and_writes_nothing(tmp_path
 
 
 @needs_libero
-def test_libero_pretraining_end_to_end(tmp_path, capsys):
+def test_libero_pretraining_end_to_end(tmp_path, capsys, monkeypatch):
     from midas.data.episodes import read_episodes
     from midas.envs.libero_env import STATE_PARTS
     from midas.policies.generalist.model import GeneralistPolicy
@@ -62,3 +62,12 @@ def test_libero_pretraining_end_to_end(tmp_path, capsys):
     assert main(["eval", "--policy", str(out), "--task", "libero-10-1", "--episodes", "1", "--max-steps", "20",
                  "--num-envs", "1", "--json", str(tmp_path / "eval.json"), "--quiet"]) == 0
     assert json.loads((tmp_path / "eval.json").read_text())["episodes"] == 1
+    # shipped as midas/policies/checkpoints/generalist-libero/ (here: standing in for it), it is LIBERO's default
+    from midas.policies import folders
+
+    monkeypatch.setitem(folders.SHIPPED_GENERALISTS, "libero", out / "policy")
+    assert main(["eval", "--task", "libero-10-1", "--episodes", "1", "--max-steps", "20", "--num-envs", "1",
+                 "--json", str(tmp_path / "default.json"), "--quiet"]) == 0
+    given, shipped = (json.loads((tmp_path / name).read_text()) for name in ("eval.json", "default.json"))
+    assert shipped["policy"] == "default:libero" and given["policy"] == str(out)
+    assert (shipped["successes"], shipped["lengths"]) == (given["successes"], given["lengths"])  # the same policy
