@@ -56,11 +56,12 @@ def run_expert_episode(env: ChunkedMetaWorldEnv, expert: ScriptedExpert, seed: i
     states, actions, successes = [obs["state"]], [], []
     state = obs["state"]
     noise_rng = np.random.default_rng([seed, 1])
-    offset = np.zeros(env.spec.action_dim)
     while env.steps < env.config.max_episode_steps:
-        if noise_std > 0 and env.steps % env.config.chunk_size == 0:
-            offset = noise_rng.normal(0.0, noise_std, env.spec.action_dim)
-        action = np.clip(expert.act(state) + offset, -1.0, 1.0) if noise_std > 0 else expert.act(state)
+        action = expert.act(state)
+        if noise_std > 0:  # the first step (0) always draws, so the offset exists before it is used
+            if env.steps % env.config.chunk_size == 0:
+                offset = noise_rng.normal(0.0, noise_std, env.spec.action_dim)
+            action = np.clip(action + offset, -1.0, 1.0)
         next_state, success = env.step_primitive(action)
         state = next_state.astype(np.float32)
         states.append(state)
