@@ -1,7 +1,8 @@
 """Stage II update cost: ms per critic-ensemble update, per PA-RL actor update and per warmup step, for the paper and
-cpu presets, in float32 (the reference) and with ``stage2.precision=bf16`` in the same run, with the achieved GFLOP/s
-against measured fp32 and bf16 matmul peaks; beside a naive reference (a Python loop over J separate critic modules
-with unfused Adam) and PA-RL without the hoisted state features; then the RL baselines (DICE-RL, DSRL).
+cpu presets, in float32 (the reference), with ``stage2.precision=bf16``, and with bf16 and ``stage2.compile`` (the fast
+path), all in the same run, with the achieved GFLOP/s against measured fp32 and bf16 matmul peaks; beside a naive
+reference (a Python loop over J separate critic modules with unfused Adam) and PA-RL without the hoisted state
+features; then the RL baselines (DICE-RL, DSRL).
 
 Run:  python benchmarks/update_cost.py [--repeats 30] [--out results/stage2/update_cost.md]
       python benchmarks/update_cost.py --quick     (< 60 s; prints one JSON line last: critic_speedup, parl_speedup)
@@ -116,16 +117,25 @@ def unhoisted_ascent(critics: CriticEnsemble, embedding: torch.Tensor, actions: 
         p.requires_grad_(True)
 
 
-def measure(preset: str, precision: str, repeats: int) -> dict[str, float]:
+PATHS = {"fp32": ("fp32", False), "bf16": ("bf16", False), "bf16+compile": ("bf16", True)}
+"""The float32 reference, bf16 autocast, and the fast path: bf16 with the PA-RL forward compiled (stage2.compile)."""
+
+
+def measure(preset: str, path: str, repeats: int) -> dict[str, float]:
     config = get_preset(preset)
-    c = dataclasses.replace(config.stage2, precision=precision)
+    precision, compiled = PATHS[path]
+    c = dataclasses.replace(config.stage2, precision=precision, compile=compiled)
     size = config.replay.batch_size
     torch.manual_seed(0)
     agent, data = ResidualAgent(EMBED, CHUNK, c), batch(size)
     critic = median_ms(lambda: agent.critic_update(data), repeats)
+    started = time.perf_counter()
+    agent.actor_update(data)  # compiles the PA-RL forward where the path does (and warms up the others)
+    first_s = time.perf_counter() - started
     actor = median_ms(lambda: agent.actor_update(data), max(3, repeats // 5), warmup=1)
     warm_actor = median_ms(lambda: agent.warmup_actor_update(data), repeats)
-    return {"critic_ms": critic, "parl_ms": actor, "warmup_step_ms": c.warmup_updates * (critic + warm_actor),
+    return {"critic_ms": critic, "parl_ms": actor, "first_parl_s": first_s,
+            "warmup_step_ms": c.warmup_updates * (critic + warm_actor),
             "per_chunk_s": (c.critic_updates_per_step * critic + c.actor_updates_per_step * actor) / 1e3,
             "critic_gflops": critic_update_gflop(c, size) / (critic / 1e3),
             "parl_gflops": parl_gflop(c, size) / (actor / 1e3)}
@@ -140,22 +150,25 @@ def main() -> None:
     repeats = 5 if args.quick else args.repeats
     torch.set_num_threads(2)
     peaks = {p: matmul_peak_gflops(p, max(5, repeats)) for p in ("fp32", "bf16")}
-    results = {(preset, precision): measure(preset, precision, repeats)
-               for preset in ("paper", "cpu") for precision in ("fp32", "bf16")}
-    speedup = {key: results[("paper", "fp32")][key] / results[("paper", "bf16")][key] for key in ("critic_ms", "parl_ms")}
-    summary = {"critic_speedup": round(speedup["critic_ms"], 2), "parl_speedup": round(speedup["parl_ms"], 2),
-               "critic_ms": {p: round(results[("paper", p)]["critic_ms"], 1) for p in ("fp32", "bf16")},
-               "parl_ms": {p: round(results[("paper", p)]["parl_ms"], 1) for p in ("fp32", "bf16")},
+    results = {(preset, path): measure(preset, path, repeats) for preset in ("paper", "cpu") for path in PATHS}
+    fast = "bf16+compile"
+    speedup = {key: results[("paper", "fp32")][key] / results[("paper", fast)][key] for key in ("critic_ms", "parl_ms")}
+    summary = {"fast_path": fast, "critic_speedup": round(speedup["critic_ms"], 2),
+               "parl_speedup": round(speedup["parl_ms"], 2),
+               "critic_ms": {p: round(results[("paper", p)]["critic_ms"], 1) for p in PATHS},
+               "parl_ms": {p: round(results[("paper", p)]["parl_ms"], 1) for p in PATHS},
+               "first_parl_s": {p: round(results[("paper", p)]["first_parl_s"], 1) for p in PATHS},
                "matmul_peak_gflops": {p: round(v) for p, v in peaks.items()},
-               "bf16_critic_fraction_of_peak": round(results[("paper", "bf16")]["critic_gflops"] / peaks["bf16"], 2),
-               "bf16_parl_fraction_of_peak": round(results[("paper", "bf16")]["parl_gflops"] / peaks["bf16"], 2)}
+               "fast_critic_fraction_of_bf16_peak": round(results[("paper", fast)]["critic_gflops"] / peaks["bf16"], 2),
+               "fast_parl_fraction_of_bf16_peak": round(results[("paper", fast)]["parl_gflops"] / peaks["bf16"], 2)}
     rows = []
-    for (preset, precision), r in results.items():
+    for (preset, path), r in results.items():
         c = get_preset(preset).stage2
-        rows.append(f"| {preset} | {precision} | {r['critic_ms']:.1f} | {r['critic_gflops']:.0f} | {r['parl_ms']:.0f}"
+        rows.append(f"| {preset} | {path} | {r['critic_ms']:.1f} | {r['critic_gflops']:.0f} | {r['parl_ms']:.0f}"
                     f" ({c.candidates}+1/{c.elites}, {c.parl_steps} steps) | {r['parl_gflops']:.0f} |"
                     f" {r['warmup_step_ms']:.0f} ({c.warmup_updates} + {c.warmup_updates}) |"
-                    f" {c.critic_updates_per_step}/{c.actor_updates_per_step} | {r['per_chunk_s']:.2f} |")
+                    f" {c.critic_updates_per_step}/{c.actor_updates_per_step} | {r['per_chunk_s']:.2f} |"
+                    f" {r['first_parl_s']:.1f} |")
     paper = get_preset("paper")
     torch.manual_seed(0)
     critics = CriticEnsemble(EMBED, VALUES, 10, 200, paper.stage2.hidden, layer_norm=True)
@@ -166,9 +179,10 @@ def main() -> None:
              f"{time.strftime('%Y-%m-%d')}, {platform.machine()}, {torch.get_num_threads()} torch threads, torch"
              f" {torch.__version__}; medians; random inputs of the generalist's sizes. Matmul peak ([10, 512, 512]"
              f" batched): fp32 {peaks['fp32']:.0f} GFLOP/s, bf16 {peaks['bf16']:.0f} GFLOP/s.", "",
-             "| preset | precision | critic update ms | critic GFLOP/s | PA-RL actor update ms (N+1/M, steps) |"
+             "| preset | path | critic update ms | critic GFLOP/s | PA-RL actor update ms (N+1/M, steps) |"
              " PA-RL GFLOP/s | warmup step ms (critic + actor updates) | updates per chunk (critic/actor) |"
-             " update s per env chunk |", "|---|---|---|---|---|---|---|---|---|", *rows, "",
+             " update s per env chunk | first PA-RL update s (compiles) |", "|---|---|---|---|---|---|---|---|---|---|",
+             *rows, "",
              f"Paper sizes, fp32: the 30-step ascent alone without hoisted state features {unhoisted:.0f} ms;"
              f" critic update as a naive loop of modules with unfused Adam"
              f" {naive_critic_update(paper.stage2, 64, repeats):.1f} ms."]

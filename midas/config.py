@@ -219,6 +219,10 @@ class StageIIConfig:
     """Precision of the critics' matmuls in TD updates and PA-RL: "fp32", or "bf16" (bfloat16 autocast: on a CPU with
     AMX / AVX-512 BF16 the PA-RL ascent runs ~2x faster; weights, losses, TD targets and actions stay float32;
     agreement with fp32 is tested, speed in benchmarks/update_cost.py). Not a paper setting: fp32 in both presets."""
+    compile: bool = False
+    """``torch.compile`` the critics' action-dependent forward in PA-RL's ranking, ascent and scoring (inductor fuses
+    the LayerNorms, ReLUs and bf16 casts that take most of the eager ascent's time; it needs a C++ compiler, and where
+    compilation fails midas warns and runs eagerly). Compiling costs ~10-60 s once per run. Not a paper setting."""
     base_proposal_noise_std: float = 0.0
     """Std of Gaussian noise added to pi_base^K's chunk in online episodes before the actor sees it, clipped to
     [-1, 1]; the noisy chunk is stored as the transition's base chunk, so PA-RL's base candidate carries the
@@ -689,8 +693,17 @@ CPU_STAGE2_OVERRIDES: dict[str, Any] = dict(
     warmup_updates=2,  # paper 8 critic and 8 actor updates per warmup step
     online_env_steps=3_000,  # about 60-100 episodes
     critic_updates_per_step=4,  # paper 30
-    actor_updates_per_step=0.25,  # paper 10: one PA-RL update every 4 chunks
-    parl_steps=10,  # paper 30 gradient-ascent steps
+    # paper 10. With the fast path below a PA-RL update costs 186 ms here against 781 ms in eager fp32
+    # (results/stage2/update_cost_fast.md), so one per chunk costs what one per 4 chunks did (0.25 before)
+    actor_updates_per_step=1,
+    # paper 30 gradient-ascent steps: 30 would double the update time per chunk (0.66 s against 0.33 s with 10), and
+    # where a task is unsolved the critics are flat in the action, so the paper's step moves a chunk by ~1e-4 per step
+    # (results/stage2-ascent/README.md): the 20 more steps would buy little
+    parl_steps=10,
+    # not paper settings, only speed: bfloat16 matmuls (AMX here) and the compiled PA-RL forward; success with them is
+    # within the noise of fp32 (results/stage2/update_cost_fast.md)
+    precision="bf16",
+    compile=True,
     eval_every=500,
     curve_eval_episodes=20,  # the final evaluation keeps 50 episodes
     fresh_base_samples=False,  # reuse the base chunk drawn at collection (saves two base samples per update)

@@ -1,6 +1,9 @@
 """stage2.precision="bf16" against the float32 reference: Q values, refined elites and a short TD run agree."""
 
 import dataclasses
+import shutil
+import warnings
+from copy import deepcopy
 
 import pytest
 import torch
@@ -8,7 +11,7 @@ import torch
 from midas.algos.residual import ResidualAgent
 from midas.config import StageIIConfig
 from midas.errors import MidasError
-from midas.rl.losses import matmul_precision, refine_elites
+from midas.rl.losses import matmul_precision, mean_q_function, refine_elites
 from midas.rl.networks import CriticEnsemble
 
 EMBED, VALUES = 32, 40  # a chunk of 10 x 4, as Meta-World's
@@ -79,3 +82,57 @@ def test_bf16_td_loss_curve_stays_close_to_fp32():
 def test_unknown_precision_is_refused():
     with pytest.raises(MidasError, match="stage2.precision"):
         ResidualAgent(EMBED, (10, 4), dataclasses.replace(StageIIConfig(), precision="fp8"))
+
+
+
+def small_critics(seed: int = 0) -> CriticEnsemble:
+    torch.manual_seed(seed)
+    return CriticEnsemble(EMBED, VALUES, num_critics=3, bottleneck_dim=16, hidden=(32, 32), layer_norm=True)
+
+
+@pytest.mark.skipif(shutil.which("g++") is None, reason="torch.compile's CPU backend needs a C++ compiler")
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_compiled_ascent_agrees_with_the_fp32_reference(precision):
+    critics = small_critics()
+    # one candidate per state, so that every path refines the same chunk
+    embedding, candidates = torch.randn(16, EMBED), torch.rand(16, 1, VALUES) * 1.6 - 0.8
+    reference = refine_elites(critics, embedding, candidates, 1, 5, 0.5)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # a silent fallback to eager would make this test vacuous
+        compiled = refine_elites(critics, embedding, candidates, 1, 5, 0.5, precision=precision, compiled=True)
+    moved = (reference[0] - candidates).abs().max()
+    assert moved > 0.01  # the ascent moved the elites, so the comparison means something
+    if precision == "fp32":  # inductor only reorders float sums
+        for fast, slow in zip(compiled, reference):  # refined elites, Q before, Q after
+            torch.testing.assert_close(fast, slow, atol=1e-4, rtol=1e-4)
+    else:  # as the eager bf16 path (test_bf16_refined_elites_agree_with_fp32)
+        assert (compiled[0] - reference[0]).abs().mean() <= 0.05 * moved
+        assert (compiled[2] - reference[2]).abs().max() <= 0.1 * reference[2].abs().mean()
+
+
+def test_failed_compilation_warns_and_runs_eagerly(monkeypatch):
+    def broken_compile(function, **_):
+        def fails(*args):
+            raise RuntimeError("no C++ compiler")
+        return fails
+
+    monkeypatch.setattr(torch, "compile", broken_compile)
+    critics = small_critics()
+    embedding, candidates = torch.randn(4, EMBED), torch.rand(4, 3, VALUES) * 2 - 1
+    with pytest.warns(RuntimeWarning, match="torch.compile failed"):
+        fallback = refine_elites(critics, embedding, candidates, 2, 3, 0.1, compiled=True)
+    for fast, reference in zip(fallback, refine_elites(critics, embedding, candidates, 2, 3, 0.1)):
+        torch.testing.assert_close(fast, reference)
+
+
+def test_a_copied_ensemble_gets_its_own_compiled_forward(monkeypatch):
+    monkeypatch.setattr(torch, "compile", lambda function, **_: function)
+    critics = small_critics()
+    copy = deepcopy(critics)
+    assert mean_q_function(critics, compiled=True) is mean_q_function(critics, compiled=True)
+    assert mean_q_function(copy, compiled=True) is not mean_q_function(critics, compiled=True)
+    with torch.no_grad():
+        copy.weights[-1].add_(1.0)  # the copy's function must read the copy's weights
+        features, chunks = copy.state_features(torch.randn(2, EMBED)), torch.zeros(2, 1, VALUES)
+        torch.testing.assert_close(mean_q_function(copy, compiled=True)(features, chunks),
+                                   copy.q_from_features(features, chunks).mean(0))

@@ -150,7 +150,7 @@ class ResidualAgent(ResidualActorCritic):
         # The distillation regresses the actor's unprojected mean onto the in-box elites, so it is pulled inside.
         refined, q_before, q_after = refine_elites(self.critics, batch["embedding"], candidates, c.elites,
                                                    c.parl_steps, c.parl_step_size, *box, precision=c.precision,
-                                                   ascent=c.parl_ascent)
+                                                   ascent=c.parl_ascent, compiled=c.compile)
         target = best_refined(refined, q_after) if c.distillation_target == "best" else refined
         loss = distillation_loss(self.actor, batch["embedding"], batch["base_chunk"], target, c.distillation,
                                  c.learn_std)

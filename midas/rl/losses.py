@@ -5,6 +5,9 @@ Shapes: B states, K candidates per state, J critics, A' = C * A flattened chunk 
 
 from __future__ import annotations
 
+import warnings
+import weakref
+
 import torch
 import torch.nn.functional as F
 
@@ -75,10 +78,49 @@ def matmul_precision(precision: str):
     return torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16")
 
 
+def mean_q_function(critics: CriticEnsemble, precision: str = "fp32", compiled: bool = False):
+    """``mean_q(features [J, B, H], chunks [B, K, A']) -> [B, K]``: the ensemble's mean Q in float32, its matmuls in
+    ``precision``. With ``compiled`` the function is ``torch.compile``d once per ensemble and precision: inductor fuses
+    the LayerNorms, ReLUs and bf16 casts, which take most of the eager ascent's time (results/stage2/update_cost_bf16.md).
+    Where compilation fails (no C++ compiler, an unsupported platform) it warns once and runs eagerly."""
+    def mean_q(features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        with matmul_precision(precision):
+            return critics.q_from_features(features, actions).float().mean(dim=0)
+
+    if not compiled:
+        return mean_q
+    # per ensemble object (a deep copy, like the target critics, must not share the original's closure)
+    cache = _COMPILED_MEAN_Q.setdefault(critics, {})
+    if precision not in cache:
+        cache[precision] = _compiled_or_eager(mean_q)
+    return cache[precision]
+
+
+_COMPILED_MEAN_Q: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _compiled_or_eager(function):
+    compiled = torch.compile(function, dynamic=False)
+    state = {"eager": False}
+
+    def call(*args):
+        if not state["eager"]:
+            try:
+                return compiled(*args)
+            except Exception as error:  # noqa: BLE001 (whatever inductor raises, eager gives the same numbers)
+                state["eager"] = True
+                warnings.warn(f"stage2.compile: torch.compile failed ({type(error).__name__}: {error}); the PA-RL"
+                              " ascent runs eagerly.", RuntimeWarning, stacklevel=2)
+        return function(*args)
+
+    return call
+
+
 def refine_elites(critics: CriticEnsemble, embedding: torch.Tensor, candidates: torch.Tensor, elites: int,
                   steps: int, step_size: float, low: torch.Tensor | None = None,
                   high: torch.Tensor | None = None, precision: str = "fp32", ascent: str = "gradient",
-                  context: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                  context: torch.Tensor | None = None, compiled: bool = False,
+                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """PA-RL's action optimisation: keep the top-M of the K candidates by mean ensemble Q, then ``steps`` of
     gradient ascent on the mean Q, kept inside the action box [-1, 1] or inside [low, high] (tensors broadcastable to
     [B, M, A']: a trust region around the base chunk). ``context`` is the critics' extra state input, if they take one
@@ -88,33 +130,31 @@ def refine_elites(critics: CriticEnsemble, embedding: torch.Tensor, candidates: 
     ``step_size`` in L2 along its gradient's direction, a <- a + step_size * g / ||g||, whatever Q's scale.
 
     The critics' state features are computed once and shared by the ranking, every ascent step and the final
-    scoring; with ``precision="bf16"`` their matmuls run in bfloat16 while the actions and their updates stay float32.
+    scoring; with ``precision="bf16"`` their matmuls run in bfloat16 while the actions and their updates stay float32,
+    and with ``compiled`` the action-dependent forward is compiled (:func:`mean_q_function`).
     Returns (refined elites [B, M, A'], their Q before refinement [B, M], after [B, M]).
     """
-    def mean_q(actions: torch.Tensor) -> torch.Tensor:
-        with matmul_precision(precision):
-            return critics.q_from_features(features, actions).float().mean(dim=0)
-
+    mean_q = mean_q_function(critics, precision, compiled)
     for p in critics.parameters():
         p.requires_grad_(False)
     try:
         with torch.no_grad():
             with matmul_precision(precision):
                 features = critics.state_features(embedding.detach(), context)
-            q = mean_q(candidates)  # [B, K]
+            q = mean_q(features, candidates)  # [B, K]
             top = q.topk(elites, dim=1).indices
             actions = candidates.gather(1, top[..., None].expand(-1, -1, candidates.shape[-1])).clone()
             q_before = q.gather(1, top)
         for _ in range(steps):
             actions.requires_grad_(True)
-            (grad,) = torch.autograd.grad(mean_q(actions).sum(), actions)
+            (grad,) = torch.autograd.grad(mean_q(features, actions).sum(), actions)
             grad = grad.float()
             if ascent == "normalized":
                 grad = grad / grad.norm(dim=-1, keepdim=True).clamp(min=1e-12)
             actions = (actions.detach() + step_size * grad).clamp(-1.0 if low is None else low,
                                                                   1.0 if high is None else high)
         with torch.no_grad():
-            q_after = mean_q(actions)
+            q_after = mean_q(features, actions)
     finally:
         for p in critics.parameters():
             p.requires_grad_(True)
