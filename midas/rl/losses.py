@@ -109,8 +109,10 @@ def _compiled_or_eager(function):
                 return compiled(*args)
             except Exception as error:  # noqa: BLE001 (whatever inductor raises, eager gives the same numbers)
                 state["eager"] = True
-                warnings.warn(f"stage2.compile: torch.compile failed ({type(error).__name__}: {error}); the PA-RL"
-                              " ascent runs eagerly.", RuntimeWarning, stacklevel=2)
+                reason = (str(error).strip().splitlines() or [""])[0]
+                warnings.warn(f"stage2.compile: torch.compile failed ({type(error).__name__}: {reason}); the PA-RL"
+                              " ascent runs eagerly (set stage2.compile=false to skip the attempt).", RuntimeWarning,
+                              stacklevel=2)
         return function(*args)
 
     return call
