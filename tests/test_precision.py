@@ -84,7 +84,6 @@ def test_unknown_precision_is_refused():
         ResidualAgent(EMBED, (10, 4), dataclasses.replace(StageIIConfig(), precision="fp8"))
 
 
-
 def small_critics(seed: int = 0) -> CriticEnsemble:
     torch.manual_seed(seed)
     return CriticEnsemble(EMBED, VALUES, num_critics=3, bottleneck_dim=16, hidden=(32, 32), layer_norm=True)
