@@ -81,7 +81,8 @@ def matmul_precision(precision: str):
 def mean_q_function(critics: CriticEnsemble, precision: str = "fp32", compiled: bool = False):
     """``mean_q(features [J, B, H], chunks [B, K, A']) -> [B, K]``: the ensemble's mean Q in float32, its matmuls in
     ``precision``. With ``compiled`` the function is ``torch.compile``d once per ensemble and precision: inductor fuses
-    the LayerNorms, ReLUs and bf16 casts, which take most of the eager ascent's time (results/stage2/update_cost_fast.md).
+    the LayerNorms, ReLUs and bf16 casts, which take most of the eager ascent's time
+    (results/stage2/update_cost_fast.md).
     Where compilation fails (no C++ compiler, an unsupported platform) it warns once and runs eagerly."""
     def mean_q(features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         with matmul_precision(precision):
