@@ -682,9 +682,10 @@ CPU_STAGE1_TRAIN = FlowTrainConfig(steps=2_000, batch_size=32, peak_lr=1e-4, min
 # Stage II on 2 cores. At the paper's sizes one PA-RL actor update (64 states x 8 elites x 30 ascent steps through 10
 # critics) takes ~1.9 s here and 10 run per chunk, so a chunk costs ~20 s of updates (results/stage2/update_cost.md).
 # These sizes keep the method's structure (same networks, ensemble, PA-RL, success balancing, warmup) and cut counts;
-# measured (wall_s in metrics.jsonl): 22 min per task alone with 2 threads (door-lock), 43-50 min single-threaded
-# beside a second run, of which collecting B_warm takes 10-15 s, the warmup 1.5-3 min and the 3,000 online chunks the
-# rest.
+# measured (wall_s in metrics.jsonl) before 11afb49 (0.25 PA-RL updates per chunk, fp32): 22 min per task alone with
+# 2 threads (door-lock), 43-50 min single-threaded beside a second run, of which collecting B_warm takes 10-15 s, the
+# warmup 1.5-3 min and the 3,000 online chunks the rest; at 11afb49's values (1 per chunk, bf16 + compile) 47 min
+# single-threaded beside two other jobs (box-close seed 2; results/generalist-noise/README.md).
 CPU_STAGE2_OVERRIDES: dict[str, Any] = dict(
     # paper 10,000 chunks of pi_base^K rollouts: cheap here (120 s), but on bin-picking seed 1 (pi_base^1 16 %) the
     # paper's 10,000 with the trust region ended at 0 % (1,000: 10 %; results/trust-region-seeds/README.md); 500, the
