@@ -684,8 +684,9 @@ CPU_STAGE1_TRAIN = FlowTrainConfig(steps=2_000, batch_size=32, peak_lr=1e-4, min
 # These sizes keep the method's structure (same networks, ensemble, PA-RL, success balancing, warmup) and cut counts;
 # measured (wall_s in metrics.jsonl) before 11afb49 (0.25 PA-RL updates per chunk, fp32): 22 min per task alone with
 # 2 threads (door-lock), 43-50 min single-threaded beside a second run, of which collecting B_warm takes 10-15 s, the
-# warmup 1.5-3 min and the 3,000 online chunks the rest; at 11afb49's values (1 per chunk, bf16 + compile) 47 min
-# single-threaded beside two other jobs (box-close seed 2; results/generalist-noise/README.md).
+# warmup 1.5-3 min and the 3,000 online chunks the rest. With bf16 + compile at 0.25 PA-RL updates per chunk the
+# online phase ran at 0.45 s per chunk single-threaded beside two other jobs (hand-insert seed 0), against 0.81 s at
+# one update per chunk (box-close seed 2).
 CPU_STAGE2_OVERRIDES: dict[str, Any] = dict(
     # paper 10,000 chunks of pi_base^K rollouts: cheap here (120 s), but on bin-picking seed 1 (pi_base^1 16 %) the
     # paper's 10,000 with the trust region ended at 0 % (1,000: 10 %; results/trust-region-seeds/README.md); 500, the
@@ -696,9 +697,11 @@ CPU_STAGE2_OVERRIDES: dict[str, Any] = dict(
     warmup_updates=2,  # paper 8 critic and 8 actor updates per warmup step
     online_env_steps=3_000,  # about 60-100 episodes
     critic_updates_per_step=4,  # paper 30
-    # paper 10. With the fast path below a PA-RL update costs 186 ms here against 781 ms in eager fp32
-    # (results/stage2/update_cost_fast.md), so one per chunk costs what one per 4 chunks did (0.25 before)
-    actor_updates_per_step=1,
+    # paper 10: one PA-RL update every 4 chunks. With the fast path below an update costs 186 ms here against 781 ms in
+    # eager fp32 (results/stage2/update_cost_fast.md), so one per chunk would cost what one per 4 did in fp32; it was
+    # tried (commit 11afb49) on two cells of the noisy generalist: box-close seed 2 learnt earlier but swung and ended
+    # at 54 % (74 % at 0.25), and hand-insert seed 0 collapsed from 45 % to 0 % (results/generalist-noise/README.md)
+    actor_updates_per_step=0.25,
     # paper 30 gradient-ascent steps: 30 would double the update time per chunk (0.66 s against 0.33 s with 10), and
     # where a task is unsolved the critics are flat in the action, so the paper's step moves a chunk by ~1e-4 per step
     # (results/stage2-ascent/README.md): the 20 more steps would buy little
