@@ -702,7 +702,7 @@ CPU_STAGE2_OVERRIDES: dict[str, Any] = dict(
     # tried (commit 11afb49) on two cells of the noisy generalist: box-close seed 2 learnt earlier but swung and ended
     # at 54 % (74 % at 0.25), and hand-insert seed 0 collapsed from 45 % to 0 % (results/generalist-noise/README.md)
     actor_updates_per_step=0.25,
-    # paper 30 gradient-ascent steps: 30 would double the update time per chunk (0.66 s against 0.33 s with 10), and
+    # paper 30 gradient-ascent steps: 30 would nearly triple a PA-RL update (521 against 186 ms on the fast path), and
     # where a task is unsolved the critics are flat in the action, so the paper's step moves a chunk by ~1e-4 per step
     # (results/stage2-ascent/README.md): the 20 more steps would buy little
     parl_steps=10,
