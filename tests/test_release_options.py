@@ -135,6 +135,19 @@ def test_online_acting_is_the_mean_plus_exploration_noise_and_evaluation_has_non
     assert not torch.allclose(sampled.act(embedding, base)[0], mean)
 
 
+def test_chunk_exploration_noise_is_one_offset_held_over_the_chunk():
+    torch.manual_seed(0)
+    embedding, base = torch.randn(2000, EMBED), (torch.rand(2000, *CHUNK) - 0.5) * 0.5  # far from the box's edges
+    held = tiny_agent(online_action="mean", exploration_std=0.1, exploration_noise="chunk", actor_init_std=1e-3)
+    offset = held.act(embedding, base)[0] - held.actor.mean_action(embedding, base).view(-1, *CHUNK)
+    torch.testing.assert_close(offset, offset[:, :1].expand_as(offset))  # the same offset at every step
+    assert 0.09 < offset[:, 0].std().item() < 0.11
+    step = tiny_agent(online_action="mean", exploration_std=0.1, actor_init_std=1e-3)
+    step.actor.load_state_dict(held.actor.state_dict())
+    jitter = step.act(embedding, base)[0] - step.actor.mean_action(embedding, base).view(-1, *CHUNK)
+    assert (jitter[:, 1:] - jitter[:, :1]).abs().mean() > 0.05  # per step: the offsets differ
+
+
 def test_exploration_noise_stays_inside_the_trust_region():
     torch.manual_seed(0)
     agent = tiny_agent(exploration_std=0.5, trust_region=0.2)
@@ -145,7 +158,8 @@ def test_exploration_noise_stays_inside_the_trust_region():
 
 
 @pytest.mark.parametrize("field,value", [("distillation_target", "worst"), ("online_action", "greedy"),
-                                         ("exploration_std", -0.1), ("parl_ascent", "adam")])
+                                         ("exploration_std", -0.1), ("parl_ascent", "adam"),
+                                         ("exploration_noise", "pink")])
 def test_bad_release_option_values_are_refused(field, value):
     with pytest.raises(MidasError, match=f"stage2.{field}"):
         tiny_agent(**{field: value})

@@ -31,10 +31,12 @@ from midas.rl.networks import CriticEnsemble, ResidualActor, polyak_update
 
 DISTILLATION_TARGETS = ("best", "elites")
 ONLINE_ACTIONS = ("mean", "sample")
+EXPLORATION_NOISES = ("step", "chunk")
 WARMUP_ACTOR_TARGETS = ("executed", "base")
 WARMUP_ACTOR_SOURCES = ("mixed", "success")
 CHOICES = {"parl_ascent": ASCENTS, "distillation": DISTILLATION_LOSSES, "target_reduction": TARGET_REDUCTIONS,
            "distillation_target": DISTILLATION_TARGETS, "precision": PRECISIONS, "online_action": ONLINE_ACTIONS,
+           "exploration_noise": EXPLORATION_NOISES,
            "warmup_actor_target": WARMUP_ACTOR_TARGETS, "warmup_actor_source": WARMUP_ACTOR_SOURCES}
 """The StageIIConfig fields that name one of a few choices, and those choices."""
 AT_LEAST_ZERO = {
@@ -104,7 +106,10 @@ class ResidualAgent(ResidualActorCritic):
             return super().act(embedding, base_chunk, base_noise, decode, deterministic=True)
         chunk, _ = super().act(embedding, base_chunk, base_noise, decode, deterministic=self.config.online_action == "mean")
         if self.config.exploration_std:  # the noisy chunk stays in the box, and in the trust region when it is on
-            noisy = (chunk + self.config.exploration_std * torch.randn_like(chunk)).clamp(-1.0, 1.0)
+            # "chunk": one offset per action value, held over the chunk's C steps ([B, 1, A] broadcast)
+            shape = (chunk.shape[0], 1, chunk.shape[2]) if self.config.exploration_noise == "chunk" else chunk.shape
+            noise = self.config.exploration_std * torch.randn(shape, dtype=chunk.dtype, device=chunk.device)
+            noisy = (chunk + noise).clamp(-1.0, 1.0)
             chunk = self.project(noisy.flatten(1)[:, None], base_chunk)[:, 0].view_as(chunk)
         return chunk, base_noise
 
