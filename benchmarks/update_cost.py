@@ -6,6 +6,7 @@ features; then the RL baselines (DICE-RL, DSRL).
 
 Run:  python benchmarks/update_cost.py [--repeats 30] [--out results/stage2/update_cost.md]
       python benchmarks/update_cost.py --quick     (< 60 s; prints one JSON line last: critic_speedup, parl_speedup)
+      python benchmarks/update_cost.py --baselines-only   (DICE-RL fp32 / bf16 and DSRL only, printed)
 Inputs are random tensors of the generalist's sizes (embedding 128, chunk 10 x 4); torch on 2 threads; medians.
 """
 
@@ -62,17 +63,20 @@ def naive_critic_update(config, size: int, repeats: int) -> float:
 
 
 def baseline_rows(repeats: int) -> list[str]:
+    """DICE-RL in fp32 and on its fast path (``dice_rl.precision=bf16``), DSRL as it is (128-wide networks)."""
     rows = []
     for preset in ("paper", "cpu"):
-        for algorithm in ("dice-rl", "dsrl"):
+        for algorithm, precision in (("dice-rl", "fp32"), ("dice-rl", "bf16"), ("dsrl", None)):
             config = get_preset(preset)
             config = dataclasses.replace(config, stage2=dataclasses.replace(config.stage2, algorithm=algorithm))
+            if precision:
+                config = dataclasses.replace(config, dice_rl=dataclasses.replace(config.dice_rl, precision=precision))
             agent, data = make_agent(config, EMBED, CHUNK), batch(config.replay.batch_size)
             critic = median_ms(lambda: agent.critic_update(data), repeats)  # noqa: B023 (timed at once)
             actor = median_ms(lambda: agent.actor_update(data), repeats)  # noqa: B023
             plan = agent.schedule
             per_chunk = plan.critic_updates_per_step * critic + plan.actor_updates_per_step * actor
-            rows.append(f"| {preset} | {algorithm} | {critic:.1f} | {actor:.1f} | {plan.critic_updates_per_step}/"
+            rows.append(f"| {preset} | {algorithm}{f' {precision}' if precision else ''} | {critic:.1f} | {actor:.1f} | {plan.critic_updates_per_step}/"
                         f"{plan.actor_updates_per_step} | {per_chunk / 1e3:.2f} |")
     return rows
 
@@ -145,10 +149,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=30)
     parser.add_argument("--quick", action="store_true", help="few repeats, no baselines, nothing written; < 60 s")
+    parser.add_argument("--baselines-only", action="store_true", help="only the DICE-RL / DSRL table, printed")
     parser.add_argument("--out", default="results/stage2/update_cost.md")
     args = parser.parse_args()
     repeats = 5 if args.quick else args.repeats
     torch.set_num_threads(2)
+    if args.baselines_only:
+        print("| preset | algorithm | critic update ms | actor update ms | updates per chunk (critic/actor) |"
+              " update s per env chunk |\n|---|---|---|---|---|---|\n" + "\n".join(baseline_rows(repeats)))
+        return
     peaks = {p: matmul_peak_gflops(p, max(5, repeats)) for p in ("fp32", "bf16")}
     results = {(preset, path): measure(preset, path, repeats) for preset in ("paper", "cpu") for path in PATHS}
     fast = "bf16+compile"
@@ -187,7 +196,7 @@ def main() -> None:
              f" critic update as a naive loop of modules with unfused Adam"
              f" {naive_critic_update(paper.stage2, 64, repeats):.1f} ms."]
     if not args.quick:
-        lines += ["", "Baselines on the same loop (updates per chunk from each preset's section; fp32):", "",
+        lines += ["", "Baselines on the same loop (updates per chunk from each preset's section):", "",
                   "| preset | algorithm | critic update ms | actor update ms | updates per chunk (critic/actor) |"
                   " update s per env chunk |", "|---|---|---|---|---|---|", *baseline_rows(args.repeats)]
         out = Path(args.out)

@@ -358,6 +358,13 @@ class DiceRLConfig:
     """(table: actor updates per step 10)"""
     actor_init_std: float = 0.1
     """Initial pre-tanh std of delta (not in the table; MiDAS's value)."""
+    precision: str = "fp32"
+    """Precision of the critics' matmuls in DICE-RL's TD targets, critic loss, anchor filter and actor objective: "fp32"
+    or "bf16" (bfloat16 autocast, as ``stage2.precision``; weights, losses and targets stay float32). Not a paper
+    setting: fp32 in the paper preset, bf16 in the cpu preset."""
+    compile: bool = False
+    """``torch.compile`` the critics' action-dependent forward in the "parl" extraction's ranking and ascent (as
+    ``stage2.compile``; "td3bc" does not use it). Not a paper setting."""
     policy_extraction: str = "td3bc"
     """How the actor uses the critics: "td3bc", DICE-RL's (ascend mean_K Q through the actor with the filtered anchor),
     or "parl", a diagnostic that is neither paper's method: MiDAS's PA-RL extraction (the ``parl_*`` values below, the
@@ -737,6 +744,8 @@ CPU_DICE_RL_OVERRIDES: dict[str, Any] = dict(
     critic_updates_per_step=2,  # paper 20
     actor_updates_per_step=1,  # paper 10
     parl_steps=10,  # paper 30, as MiDAS's cpu preset (only for policy_extraction="parl")
+    # precision stays fp32, as in the table's DICE-RL runs: dice_rl.precision=bf16 takes 0.19 s of updates per chunk
+    # against 0.27 s (benchmarks/update_cost.py --baselines-only), but its success has not been checked against fp32
 )
 # DSRL and Filtered BC run at the paper's sizes on 2 cores: DSRL's 128-wide networks make 20 updates per chunk cheap,
 # and Filtered BC's 10,000 Stage I steps at batch 16 take minutes here.

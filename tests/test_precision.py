@@ -8,8 +8,9 @@ from copy import deepcopy
 import pytest
 import torch
 
+from midas.algos.dice_rl import DiceRLAgent
 from midas.algos.residual import ResidualAgent
-from midas.config import StageIIConfig
+from midas.config import DiceRLConfig, StageIIConfig
 from midas.errors import MidasError
 from midas.rl.losses import matmul_precision, mean_q_function, refine_elites
 from midas.rl.networks import CriticEnsemble
@@ -82,6 +83,32 @@ def test_bf16_td_loss_curve_stays_close_to_fp32():
 def test_unknown_precision_is_refused():
     with pytest.raises(MidasError, match="stage2.precision"):
         ResidualAgent(EMBED, (10, 4), dataclasses.replace(StageIIConfig(), precision="fp8"))
+    with pytest.raises(MidasError, match="dice_rl.precision"):
+        DiceRLAgent(EMBED, (10, 4), dataclasses.replace(DiceRLConfig(), precision="fp8"))
+
+
+def test_dice_rl_bf16_updates_agree_with_fp32():
+    """DICE-RL's fast path: the TD loss curve, the anchor filter's inputs and the actor objective stay close."""
+    config = dataclasses.replace(DiceRLConfig(), hidden=(256, 256, 256), num_critics=4, action_samples=4)
+    generator = torch.Generator().manual_seed(0)
+    batches = [{"embedding": torch.randn(32, EMBED, generator=generator),
+                "next_embedding": torch.randn(32, EMBED, generator=generator),
+                "chunk": torch.rand(32, 10, 4, generator=generator) * 2 - 1,
+                "base_chunk": torch.rand(32, 10, 4, generator=generator) * 2 - 1,
+                "next_base_chunk": torch.rand(32, 10, 4, generator=generator) * 2 - 1,
+                "reward": -torch.ones(32), "discount": torch.full((32,), 0.999 ** 10),
+                "terminal": (torch.rand(32, generator=generator) < 0.1).float(),
+                "mc_return": -10 * torch.rand(32, generator=generator)} for _ in range(30)]
+    curves, actor_q = {}, {}
+    for precision in ("fp32", "bf16"):
+        torch.manual_seed(1)
+        agent = DiceRLAgent(EMBED, (10, 4), dataclasses.replace(config, precision=precision))
+        curves[precision] = torch.tensor([agent.critic_update(b)["critic_loss"] for b in batches])
+        torch.manual_seed(2)  # the same residual samples in both
+        actor_q[precision] = agent.actor_update(batches[0])["actor_q"]
+    assert curves["fp32"][-1] < 0.8 * curves["fp32"][0]  # the critics learn
+    assert ((curves["bf16"] - curves["fp32"]).abs() / curves["fp32"]).max() < 0.05
+    assert abs(actor_q["bf16"] - actor_q["fp32"]) < 0.05 * abs(actor_q["fp32"])
 
 
 def small_critics(seed: int = 0) -> CriticEnsemble:

@@ -25,7 +25,7 @@ import torch.nn.functional as F
 from midas.algos.agent import ResidualActorCritic, Schedule
 from midas.config import DiceRLConfig
 from midas.errors import MidasError
-from midas.rl.losses import best_refined, critic_loss, refine_elites
+from midas.rl.losses import PRECISIONS, best_refined, critic_loss, matmul_precision, refine_elites
 from midas.rl.networks import CriticEnsemble, ResidualActor, polyak_update
 
 
@@ -53,6 +53,8 @@ class DiceRLAgent(ResidualActorCritic):
         if config.policy_extraction not in POLICY_EXTRACTIONS:
             raise MidasError(f"dice_rl.policy_extraction is {config.policy_extraction!r}: expected one of "
                              f"{POLICY_EXTRACTIONS}.")
+        if config.precision not in PRECISIONS:
+            raise MidasError(f"dice_rl.precision is {config.precision!r}: expected one of {PRECISIONS}.")
         if config.parl_elites > config.parl_candidates + 1:
             raise MidasError(f"dice_rl.parl_elites is {config.parl_elites}: expected at most the "
                              f"{config.parl_candidates + 1} ranked candidates (dice_rl.parl_candidates + the base chunk).")
@@ -79,9 +81,11 @@ class DiceRLAgent(ResidualActorCritic):
         with torch.no_grad():
             next_embedding, next_base = batch["next_embedding"], batch["next_base_chunk"]
             next_chunks = self.actor.sample(next_embedding, next_base, self.config.action_samples)  # [B, K, A']
-            next_q = self.target_critics(next_embedding, next_chunks, next_base).mean(dim=2).mean(dim=0)  # [B]
-            target = batch["reward"] + batch["discount"] * (1.0 - batch["terminal"]) * next_q
-        loss = critic_loss(self.critics, batch["embedding"], batch["chunk"], target, batch["base_chunk"])
+            with matmul_precision(self.config.precision):
+                next_q = self.target_critics(next_embedding, next_chunks, next_base).float().mean(dim=2).mean(dim=0)
+            target = batch["reward"] + batch["discount"] * (1.0 - batch["terminal"]) * next_q  # [B]
+        loss = critic_loss(self.critics, batch["embedding"], batch["chunk"], target, batch["base_chunk"],
+                           precision=self.config.precision)
         norm = self._step(self.critic_optimizer, self.critics.parameters(), loss)
         polyak_update(self.target_critics, self.critics, self.config.tau)
         return {"critic_loss": loss.item() / self.config.num_critics, "critic_grad_norm": norm,
@@ -98,8 +102,9 @@ class DiceRLAgent(ResidualActorCritic):
         with torch.no_grad():
             embedding, base = batch["embedding"], batch["base_chunk"]
             current = self.actor.mean_action(embedding, base)[:, None]
-            q_current = self.critics(embedding, current, base).mean(dim=0)[:, 0]
-            q_base = self.critics(embedding, base.flatten(1)[:, None], base).mean(dim=0)[:, 0]
+            with matmul_precision(self.config.precision):
+                q_both = self.critics(embedding, torch.cat([current, base.flatten(1)[:, None]], dim=1), base)
+            q_current, q_base = q_both.float().mean(dim=0).unbind(dim=1)
         return anchor_mask(q_current, q_base, batch["mc_return"], self.config.filter_threshold)
 
     def actor_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
@@ -113,7 +118,8 @@ class DiceRLAgent(ResidualActorCritic):
         for p in self.critics.parameters():
             p.requires_grad_(False)
         try:
-            q = self.critics(embedding, chunks, base).mean(dim=0)  # [B, K]
+            with matmul_precision(c.precision):
+                q = self.critics(embedding, chunks, base).float().mean(dim=0)  # [B, K]
         finally:
             for p in self.critics.parameters():
                 p.requires_grad_(True)
@@ -134,7 +140,8 @@ class DiceRLAgent(ResidualActorCritic):
                                    dim=1)
         reach = ((flat_base - c.residual_scale).clamp(min=-1.0), (flat_base + c.residual_scale).clamp(max=1.0))
         refined, q_before, q_after = refine_elites(self.critics, embedding, candidates, c.parl_elites, c.parl_steps,
-                                                   c.parl_step_size, *reach, context=base)
+                                                   c.parl_step_size, *reach, precision=c.precision, context=base,
+                                                   compiled=c.compile)
         target = best_refined(refined, q_after)[:, 0]
         loss = F.mse_loss(self.actor.mean_action(embedding, base), target)
         self._step(self.actor_optimizer, self.actor.parameters(), loss)
