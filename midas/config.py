@@ -213,7 +213,7 @@ class StageIIConfig:
     (zero-mean jitter that the arm's position control largely averages out over the C steps), or "chunk", one offset
     per action value drawn per chunk and held over its C steps, so the chunk as a whole moves, as a stochastic
     generalist's samples do and as ``midas pretrain --expert-noise-std`` perturbs the experts (not in the paper or the
-    release, which add no noise)."""
+    release, which add no noise). ``parl_candidate_noise_std``'s noise varies the same way."""
     parl_candidate_noise_std: float = 0.0
     """Std of Gaussian noise added to each PA-RL candidate drawn from the actor, clipped to [-1, 1] (not in the paper
     or the release: 0). The sample MSE shrinks the actor's std to its floor (0.0067) in the warmup, so its N samples

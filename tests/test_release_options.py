@@ -222,6 +222,19 @@ def test_parl_candidate_noise_spreads_the_candidates_of_a_collapsed_actor(noise,
     spread = seen["candidates"].std(dim=1).mean().item()  # across the N candidates of a state
     assert spread < 0.01 if noise == 0 else 0.07 < spread < 0.13
     assert seen["candidates"].abs().max() <= 1.0
+    if noise:  # "chunk": each candidate's offset from the actor's chunk is the same at every step
+        torch.manual_seed(0)
+        held = tiny_agent(parl_candidate_noise_std=noise, actor_init_std=1e-3, parl_base_candidate=False,
+                          exploration_noise="chunk")
+        held.actor.load_state_dict(agent.actor.state_dict())
+        data = batch_with_base(base) | {"chunk": base}
+        mean = held.actor.mean_action(data["embedding"], base)[:, None].detach()  # before the update moves it
+        held.actor_update(data)
+        offset = (seen["candidates"] - mean).view(4, -1, *CHUNK)
+        inside = seen["candidates"].view_as(offset).abs().amax(dim=(2, 3)) < 1.0  # unclipped candidates
+        assert inside.any()
+        steps = offset[inside]
+        assert (steps - steps[:, :1]).abs().max() < 0.04  # the actor's own spread; per-step noise: ~0.14 std
 
 
 def test_proprio_state_joins_the_learners_state_after_the_bottleneck():

@@ -106,12 +106,18 @@ class ResidualAgent(ResidualActorCritic):
             return super().act(embedding, base_chunk, base_noise, decode, deterministic=True)
         chunk, _ = super().act(embedding, base_chunk, base_noise, decode, deterministic=self.config.online_action == "mean")
         if self.config.exploration_std:  # the noisy chunk stays in the box, and in the trust region when it is on
-            # "chunk": one offset per action value, held over the chunk's C steps ([B, 1, A] broadcast)
-            shape = (chunk.shape[0], 1, chunk.shape[2]) if self.config.exploration_noise == "chunk" else chunk.shape
-            noise = self.config.exploration_std * torch.randn(shape, dtype=chunk.dtype, device=chunk.device)
+            noise = self.chunk_noise(chunk.flatten(1), self.config.exploration_std).view_as(chunk)
             noisy = (chunk + noise).clamp(-1.0, 1.0)
             chunk = self.project(noisy.flatten(1)[:, None], base_chunk)[:, 0].view_as(chunk)
         return chunk, base_noise
+
+    def chunk_noise(self, chunks: torch.Tensor, std: float) -> torch.Tensor:
+        """Gaussian noise of ``std`` for flattened chunks [..., C*A]: independent per value ("step"), or one offset per
+        action value held over the chunk's C steps ("chunk"), as ``exploration_noise`` says."""
+        steps, action_dim = self.chunk_shape
+        shape = (*chunks.shape[:-1], 1 if self.config.exploration_noise == "chunk" else steps, action_dim)
+        noise = std * torch.randn(shape, dtype=chunks.dtype, device=chunks.device)
+        return noise.expand(*chunks.shape[:-1], steps, action_dim).reshape(chunks.shape)
 
     # -- updates -------------------------------------------------------------------------------------------------------
     def critic_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
@@ -147,7 +153,7 @@ class ResidualAgent(ResidualActorCritic):
         with torch.no_grad():
             candidates = self.actor.sample(batch["embedding"], batch["base_chunk"], c.candidates)
             if c.parl_candidate_noise_std:  # candidates spread as the online chunks are (exploration_std)
-                candidates = (candidates + c.parl_candidate_noise_std * torch.randn_like(candidates)).clamp(-1.0, 1.0)
+                candidates = (candidates + self.chunk_noise(candidates, c.parl_candidate_noise_std)).clamp(-1.0, 1.0)
             candidates = self.project(candidates, batch["base_chunk"])
             if c.parl_base_candidate:
                 candidates = torch.cat([candidates, base], dim=1)
