@@ -227,10 +227,11 @@ class StageIIConfig:
     agreement with fp32 is tested, speed in benchmarks/update_cost.py). Not a paper setting: fp32 in the paper preset,
     bf16 in the cpu preset."""
     compile: bool = False
-    """``torch.compile`` the critics' action-dependent forward in PA-RL's ranking, ascent and scoring (inductor fuses
-    the LayerNorms, ReLUs and bf16 casts that take most of the eager ascent's time; it needs a C++ compiler, and where
-    compilation fails midas warns and runs eagerly). Compiling costs ~10-60 s once per run. Not a paper setting: off
-    in the paper preset, on in the cpu preset."""
+    """``torch.compile`` the critics' action-dependent forward in PA-RL's ranking, ascent and scoring, and the critics'
+    forward (with its backward) in the TD update and its target (inductor fuses the LayerNorms, ReLUs and bf16 casts
+    that take most of the eager time; it needs a C++ compiler, and where compilation fails midas warns and runs
+    eagerly). Compiling costs ~10-60 s once per run. Not a paper setting: off in the paper preset, on in the cpu
+    preset."""
     base_proposal_noise_std: float = 0.0
     """Std of Gaussian noise added to pi_base^K's chunk in online episodes before the actor sees it, clipped to
     [-1, 1]; the noisy chunk is stored as the transition's base chunk, so PA-RL's base candidate carries the

@@ -12,10 +12,11 @@ from midas.algos.dice_rl import DiceRLAgent
 from midas.algos.residual import ResidualAgent
 from midas.config import DiceRLConfig, StageIIConfig
 from midas.errors import MidasError
-from midas.rl.losses import matmul_precision, mean_q_function, refine_elites
+from midas.rl.losses import critic_loss, matmul_precision, mean_q_function, refine_elites
 from midas.rl.networks import CriticEnsemble
 
 EMBED, VALUES = 32, 40  # a chunk of 10 x 4, as Meta-World's
+CHUNK_SHAPE = (10, 4)
 
 
 def paper_sized_critics(seed: int = 0) -> CriticEnsemble:
@@ -134,6 +135,24 @@ def test_compiled_ascent_agrees_with_the_fp32_reference(precision):
     else:  # as the eager bf16 path (test_bf16_refined_elites_agree_with_fp32)
         assert (compiled[0] - reference[0]).abs().mean() <= 0.05 * moved
         assert (compiled[2] - reference[2]).abs().max() <= 0.1 * reference[2].abs().mean()
+
+
+@pytest.mark.skipif(shutil.which("g++") is None, reason="torch.compile's CPU backend needs a C++ compiler")
+def test_compiled_critic_loss_and_its_gradients_agree_with_eager():
+    critics = small_critics()
+    embedding, chunk, target = torch.randn(16, EMBED), torch.rand(16, *CHUNK_SHAPE) * 2 - 1, -10 * torch.rand(16)
+    results = {}
+    for compiled in (False, True):
+        critics.zero_grad()
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", RuntimeWarning)  # no silent fallback to eager
+            loss = critic_loss(critics, embedding, chunk, target, compiled=compiled)
+        loss.backward()
+        results[compiled] = (loss.detach(), [p.grad.clone() for p in critics.parameters()])
+    torch.testing.assert_close(results[True][0], results[False][0], atol=1e-4, rtol=1e-4)
+    assert results[False][0] > 1.0  # a real TD error, so the gradients mean something
+    for fast, eager in zip(results[True][1], results[False][1]):
+        torch.testing.assert_close(fast, eager, atol=1e-4, rtol=1e-3)
 
 
 def test_failed_compilation_warns_and_runs_eagerly(monkeypatch):

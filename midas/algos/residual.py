@@ -21,7 +21,7 @@ from midas.rl.losses import (
     best_refined,
     critic_loss,
     distillation_loss,
-    matmul_precision,
+    ensemble_q_function,
     refine_elites,
     td_target,
     warmup_actor_loss,
@@ -125,13 +125,14 @@ class ResidualAgent(ResidualActorCritic):
         with torch.no_grad():
             next_chunk = self.project(self.actor.sample(batch["next_embedding"], batch["next_base_chunk"], 1),
                                       batch["next_base_chunk"])  # [B, 1, A']
-            with matmul_precision(self.config.precision):
-                next_q = self.target_critics(batch["next_embedding"], next_chunk)[..., 0].float()  # [J, B]
+            target_q = ensemble_q_function(self.target_critics, self.config.precision, self.config.compile)
+            next_q = target_q(batch["next_embedding"], next_chunk)[..., 0]  # [J, B]
             target = td_target(batch["reward"], batch["discount"], batch["terminal"], next_q,
                                self.config.target_reduction)
             if self.config.clip_targets:  # rewards are -1 or 0 per chunk: every value lies in [-1 / (1 - gamma^C), 0]
                 target = target.clamp(-1.0 / (1.0 - self.gamma ** self.chunk_shape[0]), 0.0)
-        loss = critic_loss(self.critics, batch["embedding"], batch["chunk"], target, precision=self.config.precision)
+        loss = critic_loss(self.critics, batch["embedding"], batch["chunk"], target, precision=self.config.precision,
+                           compiled=self.config.compile)
         norm = self._step(self.critic_optimizer, self.critics.parameters(), loss)
         polyak_update(self.target_critics, self.critics, self.config.tau)
         return {"critic_loss": loss.item() / self.config.num_critics, "critic_grad_norm": norm,

@@ -33,12 +33,12 @@ def td_target(reward: torch.Tensor, discount: torch.Tensor, terminal: torch.Tens
 
 
 def critic_loss(critics: CriticEnsemble, embedding: torch.Tensor, chunk: torch.Tensor,
-                target: torch.Tensor, context: torch.Tensor | None = None, precision: str = "fp32") -> torch.Tensor:
+                target: torch.Tensor, context: torch.Tensor | None = None, precision: str = "fp32",
+                compiled: bool = False) -> torch.Tensor:
     """Sum over the J critics of the mean squared TD error (each critic regresses the same target); the forward's
-    matmuls in ``precision``, the loss in float32."""
-    with matmul_precision(precision):
-        q = critics(embedding, chunk.flatten(1)[:, None], context)[..., 0].float()  # [J, B]
-    return F.mse_loss(q, target.detach()[None].expand_as(q), reduction="none").mean(dim=1).sum()
+    matmuls in ``precision``, the loss in float32; with ``compiled`` the forward (and so its backward) is compiled."""
+    q = ensemble_q_function(critics, precision, compiled)(embedding, chunk.flatten(1)[:, None], context)[..., 0]
+    return F.mse_loss(q, target.detach()[None].expand_as(q), reduction="none").mean(dim=1).sum()  # q: [J, B]
 
 
 def warmup_actor_loss(actor: ResidualActor, embedding: torch.Tensor, base_chunk: torch.Tensor,
@@ -78,6 +78,17 @@ def matmul_precision(precision: str):
     return torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16")
 
 
+def ensemble_q_function(critics: CriticEnsemble, precision: str = "fp32", compiled: bool = False):
+    """``q(embedding [B, D], chunks [B, K, A'], context) -> [J, B, K]``: every critic's Q in float32, the matmuls in
+    ``precision``; the full forward of the TD update (``critic_loss``, the TD target), compiled once per ensemble and
+    precision with ``compiled`` (as :func:`mean_q_function`)."""
+    def q(embedding: torch.Tensor, chunks: torch.Tensor, context: torch.Tensor | None = None) -> torch.Tensor:
+        with matmul_precision(precision):
+            return critics(embedding, chunks, context).float()
+
+    return _cached(critics, ("ensemble_q", precision), q) if compiled else q
+
+
 def mean_q_function(critics: CriticEnsemble, precision: str = "fp32", compiled: bool = False):
     """``mean_q(features [J, B, H], chunks [B, K, A']) -> [B, K]``: the ensemble's mean Q in float32, its matmuls in
     ``precision``. With ``compiled`` the function is ``torch.compile``d once per ensemble and precision: inductor fuses
@@ -88,16 +99,19 @@ def mean_q_function(critics: CriticEnsemble, precision: str = "fp32", compiled: 
         with matmul_precision(precision):
             return critics.q_from_features(features, actions).float().mean(dim=0)
 
-    if not compiled:
-        return mean_q
-    # per ensemble object (a deep copy, like the target critics, must not share the original's closure)
-    cache = _COMPILED_MEAN_Q.setdefault(critics, {})
-    if precision not in cache:
-        cache[precision] = _compiled_or_eager(mean_q)
-    return cache[precision]
+    return _cached(critics, ("mean_q", precision), mean_q) if compiled else mean_q
 
 
-_COMPILED_MEAN_Q: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+def _cached(critics: CriticEnsemble, key: tuple[str, str], function):
+    """The compiled ``function`` for this ensemble object and key, compiled on first use; per object, so that a deep
+    copy (the target critics) does not share the original's closure."""
+    cache = _COMPILED.setdefault(critics, {})
+    if key not in cache:
+        cache[key] = _compiled_or_eager(function)
+    return cache[key]
+
+
+_COMPILED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def _compiled_or_eager(function):
@@ -111,9 +125,9 @@ def _compiled_or_eager(function):
             except Exception as error:  # noqa: BLE001 (whatever inductor raises, eager gives the same numbers)
                 state["eager"] = True
                 reason = (str(error).strip().splitlines() or [""])[0]
-                warnings.warn(f"stage2.compile: torch.compile failed ({type(error).__name__}: {reason}); the PA-RL"
-                              " ascent runs eagerly (set stage2.compile=false to skip the attempt).", RuntimeWarning,
-                              stacklevel=2)
+                warnings.warn(f"stage2.compile: torch.compile failed ({type(error).__name__}: {reason}); the"
+                              " critics' forward runs eagerly (set stage2.compile=false to skip the attempt).",
+                              RuntimeWarning, stacklevel=2)
         return function(*args)
 
     return call
