@@ -362,7 +362,7 @@ class DiceRLConfig:
     precision: str = "fp32"
     """Precision of the critics' matmuls in DICE-RL's TD targets, critic loss, anchor filter and actor objective: "fp32"
     or "bf16" (bfloat16 autocast, as ``stage2.precision``; weights, losses and targets stay float32). Not a paper
-    setting: fp32 in the paper preset, bf16 in the cpu preset."""
+    setting: fp32 in both presets until its success is checked against fp32."""
     compile: bool = False
     """``torch.compile`` the critics' action-dependent forward in the "parl" extraction's ranking and ascent (as
     ``stage2.compile``; "td3bc" does not use it). Not a paper setting."""

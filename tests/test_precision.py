@@ -12,6 +12,7 @@ from midas.algos.dice_rl import DiceRLAgent
 from midas.algos.residual import ResidualAgent
 from midas.config import DiceRLConfig, StageIIConfig
 from midas.errors import MidasError
+from midas.rl import losses
 from midas.rl.losses import critic_loss, matmul_precision, mean_q_function, refine_elites
 from midas.rl.networks import CriticEnsemble
 
@@ -77,8 +78,24 @@ def test_bf16_td_loss_curve_stays_close_to_fp32():
         agent = ResidualAgent(EMBED, (10, 4), dataclasses.replace(config, precision=precision))
         curves[precision] = torch.tensor([agent.critic_update(b)["critic_loss"] for b in batches])
     assert curves["fp32"][-1] < 0.8 * curves["fp32"][0]  # the critics learn
+    assert not torch.equal(curves["bf16"], curves["fp32"])  # bf16 did run
     relative = (curves["bf16"] - curves["fp32"]).abs() / curves["fp32"]
     assert relative.max() < 0.05
+
+
+def test_bf16_keeps_q_values_near_minus_100_apart():
+    """bf16 has 8 significant bits: Q ~ -98 would round to steps of 0.5, coarser than the differences PA-RL ranks.
+    The output layer runs in float32, so bf16 Q values follow fp32's to the hidden layers' rounding."""
+    critics = paper_sized_critics()
+    with torch.no_grad():
+        critics.biases[-1].fill_(-97.3)
+        embedding, chunks = torch.randn(32, EMBED), torch.rand(32, 4, VALUES) * 2 - 1
+        reference = critics(embedding, chunks)
+        with matmul_precision("bf16"):
+            fast = critics(embedding, chunks)
+    assert fast.dtype == torch.float32
+    spread = (reference - reference.mean(dim=2, keepdim=True)).abs().mean()  # how far a state's candidates differ
+    assert (fast - reference).abs().mean() < 0.1 * spread
 
 
 def test_unknown_precision_is_refused():
@@ -100,15 +117,18 @@ def test_dice_rl_bf16_updates_agree_with_fp32():
                 "reward": -torch.ones(32), "discount": torch.full((32,), 0.999 ** 10),
                 "terminal": (torch.rand(32, generator=generator) < 0.1).float(),
                 "mc_return": -10 * torch.rand(32, generator=generator)} for _ in range(30)]
-    curves, actor_q = {}, {}
+    curves, actor_q, masks = {}, {}, {}
     for precision in ("fp32", "bf16"):
         torch.manual_seed(1)
         agent = DiceRLAgent(EMBED, (10, 4), dataclasses.replace(config, precision=precision))
         curves[precision] = torch.tensor([agent.critic_update(b)["critic_loss"] for b in batches])
+        masks[precision] = agent.penalty_mask(batches[0])
         torch.manual_seed(2)  # the same residual samples in both
         actor_q[precision] = agent.actor_update(batches[0])["actor_q"]
     assert curves["fp32"][-1] < 0.8 * curves["fp32"][0]  # the critics learn
+    assert not torch.equal(curves["bf16"], curves["fp32"])  # bf16 did run
     assert ((curves["bf16"] - curves["fp32"]).abs() / curves["fp32"]).max() < 0.05
+    assert (masks["bf16"] != masks["fp32"]).float().mean() <= 0.1  # the anchor filter decides (nearly) alike
     assert abs(actor_q["bf16"] - actor_q["fp32"]) < 0.05 * abs(actor_q["fp32"])
 
 
@@ -162,6 +182,7 @@ def test_failed_compilation_warns_and_runs_eagerly(monkeypatch):
         return fails
 
     monkeypatch.setattr(torch, "compile", broken_compile)
+    monkeypatch.setitem(losses._WARNED, "compile", False)  # the warning comes once per process
     critics = small_critics()
     embedding, candidates = torch.randn(4, EMBED), torch.rand(4, 3, VALUES) * 2 - 1
     with pytest.warns(RuntimeWarning, match="torch.compile failed"):

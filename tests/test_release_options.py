@@ -234,7 +234,8 @@ def test_parl_candidate_noise_spreads_the_candidates_of_a_collapsed_actor(noise,
         inside = seen["candidates"].view_as(offset).abs().amax(dim=(2, 3)) < 1.0  # unclipped candidates
         assert inside.any()
         steps = offset[inside]
-        assert (steps - steps[:, :1]).abs().max() < 0.04  # the actor's own spread; per-step noise: ~0.14 std
+        assert 0.07 < steps[:, 0].std() < 0.13  # the noise is there ...
+        assert (steps - steps[:, :1]).abs().max() < 0.04  # ... and held: the actor's own spread; per step ~0.14 std
 
 
 def test_proprio_state_joins_the_learners_state_after_the_bottleneck():

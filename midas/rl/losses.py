@@ -82,9 +82,11 @@ def ensemble_q_function(critics: CriticEnsemble, precision: str = "fp32", compil
     """``q(embedding [B, D], chunks [B, K, A'], context) -> [J, B, K]``: every critic's Q in float32, the matmuls in
     ``precision``; the full forward of the TD update (``critic_loss``, the TD target), compiled once per ensemble and
     precision with ``compiled`` (as :func:`mean_q_function`)."""
+    module = weakref.ref(critics)  # weakly, so that the cache below does not keep the ensemble alive
+
     def q(embedding: torch.Tensor, chunks: torch.Tensor, context: torch.Tensor | None = None) -> torch.Tensor:
         with matmul_precision(precision):
-            return critics(embedding, chunks, context).float()
+            return module()(embedding, chunks, context).float()
 
     return _cached(critics, ("ensemble_q", precision), q) if compiled else q
 
@@ -95,9 +97,11 @@ def mean_q_function(critics: CriticEnsemble, precision: str = "fp32", compiled: 
     the LayerNorms, ReLUs and bf16 casts, which take most of the eager ascent's time
     (results/stage2/update_cost_fast.md).
     Where compilation fails (no C++ compiler, an unsupported platform) it warns once and runs eagerly."""
+    module = weakref.ref(critics)
+
     def mean_q(features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         with matmul_precision(precision):
-            return critics.q_from_features(features, actions).float().mean(dim=0)
+            return module().q_from_features(features, actions).float().mean(dim=0)
 
     return _cached(critics, ("mean_q", precision), mean_q) if compiled else mean_q
 
@@ -114,6 +118,9 @@ def _cached(critics: CriticEnsemble, key: tuple[str, str], function):
 _COMPILED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
+_WARNED = {"compile": False}  # one warning per process, however many functions fall back
+
+
 def _compiled_or_eager(function):
     compiled = torch.compile(function, dynamic=False)
     state = {"eager": False}
@@ -124,10 +131,12 @@ def _compiled_or_eager(function):
                 return compiled(*args)
             except Exception as error:  # noqa: BLE001 (whatever inductor raises, eager gives the same numbers)
                 state["eager"] = True
-                reason = (str(error).strip().splitlines() or [""])[0]
-                warnings.warn(f"stage2.compile: torch.compile failed ({type(error).__name__}: {reason}); the"
-                              " critics' forward runs eagerly (set stage2.compile=false to skip the attempt).",
-                              RuntimeWarning, stacklevel=2)
+                if not _WARNED["compile"]:
+                    _WARNED["compile"] = True
+                    reason = (str(error).strip().splitlines() or [""])[0]
+                    warnings.warn(f"torch.compile failed ({type(error).__name__}: {reason}); the critics' forward"
+                                  " runs eagerly (set stage2.compile=false, or dice_rl.compile=false, to skip the"
+                                  " attempt).", RuntimeWarning, stacklevel=2)
         return function(*args)
 
     return call

@@ -169,10 +169,14 @@ class CriticEnsemble(nn.Module):
         w = self.weights[0][:, -values:]  # [J, A', H]
         x = torch.bmm(chunk.reshape(1, b * k, values).expand(self.num_critics, -1, -1), w)
         x = (x.view(self.num_critics, b, k, -1) + features[:, :, None]).view(self.num_critics, b * k, -1)
+        last = len(self.weights) - 1
         for i, (weight, bias) in enumerate(zip(self.weights, self.biases)):
-            if i:
+            if i and i == last:  # the 1-wide output layer in float32 even under bf16 autocast: bf16 would round Q ~ -100
+                with torch.autocast(x.device.type, enabled=False):  # to steps of 0.5, coarser than what PA-RL ranks
+                    x = torch.baddbmm(bias, x.float(), weight)
+            elif i:
                 x = torch.baddbmm(bias, x, weight)
-            if i < len(self.weights) - 1:
+            if i < last:
                 if self.layer_norm:
                     x = F.layer_norm(x, x.shape[-1:]) * self.norm_scales[i] + self.norm_shifts[i]
                 x = F.relu(x)
