@@ -122,7 +122,7 @@ def unhoisted_ascent(critics: CriticEnsemble, embedding: torch.Tensor, actions: 
 
 
 PATHS = {"fp32": ("fp32", False), "bf16": ("bf16", False), "bf16+compile": ("bf16", True)}
-"""The float32 reference, bf16 autocast, and the fast path: bf16 with the PA-RL forward compiled (stage2.compile)."""
+"""The float32 reference, bf16 autocast, and the fast path: bf16 with the critics' forwards compiled (stage2.compile)."""
 
 
 def measure(preset: str, path: str, repeats: int) -> dict[str, float]:

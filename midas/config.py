@@ -720,8 +720,9 @@ CPU_STAGE2_OVERRIDES: dict[str, Any] = dict(
     # where a task is unsolved the critics are flat in the action, so the paper's step moves a chunk by ~1e-4 per step
     # (results/stage2-ascent/README.md): the 20 more steps would buy little
     parl_steps=10,
-    # not paper settings, only speed: bfloat16 matmuls (AMX here) and the compiled PA-RL forward; success with them is
-    # within the noise of fp32 (results/stage2/update_cost_fast.md)
+    # not paper settings, only speed: bfloat16 matmuls (AMX here) and the compiled critic forwards; success with them
+    # was within the noise of fp32 on four cells (results/stage2/update_cost_fast.md; measured before the output layer
+    # moved to fp32 and the TD update was compiled too)
     precision="bf16",
     compile=True,
     eval_every=500,
