@@ -1,0 +1,62 @@
+"""Compare one method's runs, gathered from several bench results folders (one per cell), with the methods of a
+reference bench (a Table 1), paired over the (task, seed) cells both have.
+
+Run:  python benchmarks/paired_cells.py CELLS_DIR --method midas --reference results/table1-defaults/results.json \
+          [--label "MiDAS, chunk noise"] [--out results/.../table.md]
+CELLS_DIR holds bench ``--out`` folders (each with a results.json); the method's runs in them are the new column. Each
+comparison prints n, the mean difference, its 95 % bootstrap interval and the sign-flip p-value (``midas.stats``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from midas.stats import compare
+
+
+def success_by_cell(runs: list[dict], method: str) -> dict[tuple[str, int], float]:
+    return {(r["task"], r["seed"]): 100 * r["success_rate"] for r in runs if r["method"] == method}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("cells", type=Path)
+    parser.add_argument("--method", default="midas")
+    parser.add_argument("--reference", type=Path, required=True)
+    parser.add_argument("--label", default=None, help="the new column's name (default: METHOD (new))")
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args()
+    new_runs = [r for f in sorted(args.cells.glob("*/results.json")) for r in json.loads(f.read_text())["runs"]]
+    new = success_by_cell(new_runs, args.method)
+    curves = {(r["task"], r["seed"]): [round(100 * c["success_rate"]) for c in r.get("curve", [])]
+              for r in new_runs if r["method"] == args.method}
+    reference_runs = json.loads(args.reference.read_text())["runs"]
+    methods = sorted({r["method"] for r in reference_runs if r["method"] != "zero-shot"})
+    reference = {m: success_by_cell(reference_runs, m) for m in methods}
+    label = args.label or f"{args.method} (new)"
+    lines = [f"| cell | {' | '.join(methods)} | {label} | {label}: curve (%, every evaluation) |",
+             "|---|" + "---|" * (len(methods) + 2)]
+    for cell in sorted(new):
+        row = [f"{reference[m][cell]:.0f}" if cell in reference[m] else "-" for m in methods]
+        lines.append(f"| {cell[0]} s{cell[1]} | {' | '.join(row)} | **{new[cell]:.0f}** | {curves[cell]} |")
+    lines += ["", f"Paired over the cells both have: {label} - reference method (percentage points).", "",
+              "| against | n | mean | 95 % CI | p | |", "|---|---|---|---|---|---|"]
+    for m in methods:
+        c = compare(new, reference[m])
+        interval = f"[{c['ci95'][0]:+.1f}, {c['ci95'][1]:+.1f}]" if c["ci95"] else "- (too few pairs)"
+        p = f"{c['p_value']:.3g}" if c["p_value"] is not None else "-"
+        mean = f"{c['mean_difference']:+.1f}" if c["n"] else "-"
+        lines.append(f"| {m} | {c['n']} | {mean} | {interval} | {p} | {'**significant**' if c['significant'] else ''} |")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = args.out.with_suffix(".tmp")
+        tmp.write_text(text)
+        tmp.replace(args.out)
+
+
+if __name__ == "__main__":
+    main()
