@@ -731,6 +731,10 @@ CPU_STAGE2_OVERRIDES: dict[str, Any] = dict(
     # not in the paper: pi_base^K here is nearly deterministic (pretrained on scripted experts), so the release's
     # exploration through the base policy's samples does not happen; see exploration_std
     exploration_std=0.1,
+    # not in the paper: the noise held over each chunk moves the arm where per-step jitter averages out; against the
+    # per-step noise of results/table1-defaults it lifted box-close seed 2 from 6 to 80 % and hand-insert seed 0 from
+    # 46 to 66 % (results/stage2-chunk-noise/README.md)
+    exploration_noise="chunk",
     checkpoint_every=500,
 )
 
