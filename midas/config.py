@@ -733,7 +733,7 @@ CPU_STAGE2_OVERRIDES: dict[str, Any] = dict(
     exploration_std=0.1,
     # not in the paper: the noise held over each chunk moves the arm where per-step jitter averages out; against the
     # per-step noise of results/table1-defaults it lifted box-close seed 2 from 6 to 80 % and hand-insert seed 0 from
-    # 46 to 66 %, +20.7 points over 6 cells (results/stage2-chunk-noise/README.md)
+    # 46 to 66 %, +13.8 points over 8 cells (results/stage2-chunk-noise/README.md)
     exploration_noise="chunk",
     checkpoint_every=500,
 )
