@@ -25,7 +25,7 @@ import torch.nn.functional as F
 from midas.algos.agent import ResidualActorCritic, Schedule
 from midas.config import DiceRLConfig
 from midas.errors import MidasError
-from midas.rl.losses import PRECISIONS, best_refined, critic_loss, matmul_precision, refine_elites
+from midas.rl.losses import PRECISIONS, best_refined, critic_loss, ensemble_q_function, refine_elites
 from midas.rl.networks import CriticEnsemble, ResidualActor, polyak_update
 
 
@@ -81,8 +81,8 @@ class DiceRLAgent(ResidualActorCritic):
         with torch.no_grad():
             next_embedding, next_base = batch["next_embedding"], batch["next_base_chunk"]
             next_chunks = self.actor.sample(next_embedding, next_base, self.config.action_samples)  # [B, K, A']
-            with matmul_precision(self.config.precision):
-                next_q = self.target_critics(next_embedding, next_chunks, next_base).float().mean(dim=2).mean(dim=0)
+            target_q = ensemble_q_function(self.target_critics, self.config.precision)
+            next_q = target_q(next_embedding, next_chunks, next_base).mean(dim=2).mean(dim=0)
             target = batch["reward"] + batch["discount"] * (1.0 - batch["terminal"]) * next_q  # [B]
         loss = critic_loss(self.critics, batch["embedding"], batch["chunk"], target, batch["base_chunk"],
                            precision=self.config.precision)
@@ -102,9 +102,9 @@ class DiceRLAgent(ResidualActorCritic):
         with torch.no_grad():
             embedding, base = batch["embedding"], batch["base_chunk"]
             current = self.actor.mean_action(embedding, base)[:, None]
-            with matmul_precision(self.config.precision):
-                q_both = self.critics(embedding, torch.cat([current, base.flatten(1)[:, None]], dim=1), base)
-            q_current, q_base = q_both.float().mean(dim=0).unbind(dim=1)
+            q_both = ensemble_q_function(self.critics, self.config.precision)(
+                embedding, torch.cat([current, base.flatten(1)[:, None]], dim=1), base)
+            q_current, q_base = q_both.mean(dim=0).unbind(dim=1)
         return anchor_mask(q_current, q_base, batch["mc_return"], self.config.filter_threshold)
 
     def actor_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
@@ -118,8 +118,7 @@ class DiceRLAgent(ResidualActorCritic):
         for p in self.critics.parameters():
             p.requires_grad_(False)
         try:
-            with matmul_precision(c.precision):
-                q = self.critics(embedding, chunks, base).float().mean(dim=0)  # [B, K]
+            q = ensemble_q_function(self.critics, c.precision)(embedding, chunks, base).mean(dim=0)  # [B, K]
         finally:
             for p in self.critics.parameters():
                 p.requires_grad_(True)
