@@ -87,6 +87,10 @@ METHODS: dict[str, Method] = {
                                      overrides=("stage2.trust_region=0.2", "stage2.trust_region_gripper_free=false")),
     "dice-rl": Method("baseline: DICE-RL, additive residual with a filtered zero-residual penalty", "rl",
                       overrides=("stage2.algorithm=dice-rl",)),
+    "dice-rl-held-noise": Method("option: DICE-RL with MiDAS's cpu exploration, noise of std 0.1 held over each"
+                                 " chunk on top of its residual's sample", "rl",
+                                 overrides=("stage2.algorithm=dice-rl", "dice_rl.exploration_std=0.1",
+                                            "dice_rl.exploration_noise=chunk")),
     "dice-rl-parl": Method("diagnostic: DICE-RL's critics, data and residual with MiDAS's PA-RL extraction (neither"
                            " paper's method)", "rl",
                            overrides=("stage2.algorithm=dice-rl", "dice_rl.policy_extraction=parl")),

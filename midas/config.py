@@ -359,6 +359,13 @@ class DiceRLConfig:
     """(table: actor updates per step 10)"""
     actor_init_std: float = 0.1
     """Initial pre-tanh std of delta (not in the table; MiDAS's value)."""
+    exploration_std: float = 0.0
+    """Std of Gaussian noise added to the actor's sampled chunk in online episodes, clipped to [-1, 1], as
+    ``stage2.exploration_std`` (not in DICE-RL's table: 0, it explores by sampling its residual). The bench method
+    "dice-rl-held-noise" gives DICE-RL MiDAS's cpu exploration (0.1, held over the chunk), so that the two methods
+    compare at equal exploration."""
+    exploration_noise: str = "step"
+    """How ``exploration_std``'s noise varies over a chunk: "step" or "chunk", as ``stage2.exploration_noise``."""
     precision: str = "fp32"
     """Precision of the critics' matmuls in DICE-RL's TD targets, critic loss, anchor filter and actor objective: "fp32"
     or "bf16" (bfloat16 autocast, as ``stage2.precision``; weights, losses and targets stay float32). Not a paper

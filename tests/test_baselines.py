@@ -204,6 +204,24 @@ def test_dice_rejects_an_unknown_policy_extraction():
         DiceRLAgent(6, CHUNK, dataclasses.replace(TINY_DICE, policy_extraction="parl", parl_candidates=2, parl_elites=4))
 
 
+def test_dice_held_exploration_noise_moves_whole_chunks_online_and_not_in_evaluation():
+    torch.manual_seed(0)
+    dice = dataclasses.replace(TINY_DICE, actor_init_std=1e-3, exploration_std=0.1, exploration_noise="chunk")
+    agent = DiceRLAgent(6, CHUNK, dice)
+    embedding, base = torch.randn(2000, 6), (torch.rand(2000, *CHUNK) - 0.5) * 0.5
+    mean = agent.actor.mean_action(embedding, base).view(-1, *CHUNK)
+    offset = agent.act(embedding, base)[0] - mean
+    assert (offset[:, 1:] - offset[:, :1]).abs().mean() < 0.01  # held over the steps (up to the residual's own sample)
+    assert 0.09 < offset[:, 0].std().item() < 0.11
+    torch.testing.assert_close(agent.act(embedding, base, deterministic=True)[0], mean)
+    plain = DiceRLAgent(6, CHUNK, dataclasses.replace(dice, exploration_std=0.0))
+    plain.actor.load_state_dict(agent.actor.state_dict())
+    assert (plain.act(embedding, base)[0] - mean).abs().mean() < 0.01  # its own sample only
+    for field, value in [("exploration_std", -0.1), ("exploration_noise", "pink")]:
+        with pytest.raises(MidasError, match=f"dice_rl.{field}"):
+            DiceRLAgent(6, CHUNK, dataclasses.replace(TINY_DICE, **{field: value}))
+
+
 # -- MiDAS ablations -------------------------------------------------------------------------------------------------
 def test_additive_residual_stays_within_its_bound_of_the_base_chunk():
     actor = ResidualActor(6, 4, bottleneck_dim=8, hidden=(16, 16), init_std=2.0, residual_scale=0.25)

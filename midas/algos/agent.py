@@ -97,9 +97,14 @@ class Agent:
             module.load_state_dict({k[len(name) + 1:]: v for k, v in tensors.items() if k.startswith(name + ".")})
 
 
+EXPLORATION_NOISES = ("step", "chunk")
+"""How exploration noise varies over a chunk: independent per primitive step, or one offset held over the chunk."""
+
+
 class ResidualActorCritic(Agent):
     """What MiDAS and DICE-RL share: ``actor`` (a ``ResidualActor``), ``critics`` and ``target_critics``, one Adam
-    each for actor and critics, and acting by the actor's sample (training) or its mean chunk (evaluation)."""
+    each for actor and critics, and acting by the actor's sample (training) or its mean chunk (evaluation), plus the
+    config's ``exploration_std`` noise (varying as ``exploration_noise`` says) in training episodes."""
 
     actor: torch.nn.Module
     critics: torch.nn.Module
@@ -107,16 +112,35 @@ class ResidualActorCritic(Agent):
     actor_optimizer: torch.optim.Optimizer
     critic_optimizer: torch.optim.Optimizer
     chunk_shape: tuple[int, int]
+    config: Any  # with exploration_std and exploration_noise
+
+    @property
+    def acts_with_mean(self) -> bool:
+        """Whether training episodes start from the actor's mean chunk instead of a sample."""
+        return False
 
     @torch.no_grad()
     def act(self, embedding: torch.Tensor, base_chunk: torch.Tensor, base_noise: torch.Tensor | None = None,
             decode: Decode | None = None, deterministic: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
-        """Executed chunks [B, C, A]: a sample of the actor (training) or its mean chunk (evaluation); the base noise."""
-        if deterministic:
+        """Executed chunks [B, C, A] and the base noise. Evaluation: the actor's mean chunk. Training: its sample (or
+        mean, ``acts_with_mean``), plus exploration noise, clipped to the box and projected again."""
+        if deterministic or self.acts_with_mean:
             flat = self.actor.mean_action(embedding, base_chunk)
         else:
             flat = self.actor.sample(embedding, base_chunk, 1)[:, 0]
-        return self.project(flat[:, None], base_chunk)[:, 0].view(-1, *self.chunk_shape), base_noise
+        flat = self.project(flat[:, None], base_chunk)[:, 0]
+        if not deterministic and self.config.exploration_std:
+            noisy = (flat + self.chunk_noise(flat, self.config.exploration_std)).clamp(-1.0, 1.0)
+            flat = self.project(noisy[:, None], base_chunk)[:, 0]
+        return flat.view(-1, *self.chunk_shape), base_noise
+
+    def chunk_noise(self, chunks: torch.Tensor, std: float) -> torch.Tensor:
+        """Gaussian noise of ``std`` for flattened chunks [..., C*A]: independent per value ("step"), or one offset per
+        action value held over the chunk's C steps ("chunk"), as the config's ``exploration_noise`` says."""
+        steps, action_dim = self.chunk_shape
+        shape = (*chunks.shape[:-1], 1 if self.config.exploration_noise == "chunk" else steps, action_dim)
+        noise = std * torch.randn(shape, dtype=chunks.dtype, device=chunks.device)
+        return noise.expand(*chunks.shape[:-1], steps, action_dim).reshape(chunks.shape)
 
     def project(self, chunks: torch.Tensor, base_chunk: torch.Tensor) -> torch.Tensor:
         """The policy's chunks [B, K, C*A] from the actor's; identity unless a subclass bounds them (a trust region)."""

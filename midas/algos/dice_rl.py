@@ -22,7 +22,7 @@ import copy
 import torch
 import torch.nn.functional as F
 
-from midas.algos.agent import ResidualActorCritic, Schedule
+from midas.algos.agent import EXPLORATION_NOISES, ResidualActorCritic, Schedule
 from midas.config import DiceRLConfig
 from midas.errors import MidasError
 from midas.rl.losses import PRECISIONS, best_refined, critic_loss, ensemble_q_function, refine_elites
@@ -53,6 +53,11 @@ class DiceRLAgent(ResidualActorCritic):
         if config.policy_extraction not in POLICY_EXTRACTIONS:
             raise MidasError(f"dice_rl.policy_extraction is {config.policy_extraction!r}: expected one of "
                              f"{POLICY_EXTRACTIONS}.")
+        if config.exploration_std < 0:
+            raise MidasError(f"dice_rl.exploration_std is {config.exploration_std}: expected a std >= 0.")
+        if config.exploration_noise not in EXPLORATION_NOISES:
+            raise MidasError(f"dice_rl.exploration_noise is {config.exploration_noise!r}: expected one of "
+                             f"{EXPLORATION_NOISES}.")
         if config.precision not in PRECISIONS:
             raise MidasError(f"dice_rl.precision is {config.precision!r}: expected one of {PRECISIONS}.")
         if config.parl_elites > config.parl_candidates + 1:

@@ -10,7 +10,7 @@ import copy
 
 import torch
 
-from midas.algos.agent import ResidualActorCritic, Schedule
+from midas.algos.agent import EXPLORATION_NOISES, ResidualActorCritic, Schedule
 from midas.config import StageIIConfig
 from midas.errors import MidasError
 from midas.rl.losses import (
@@ -31,7 +31,6 @@ from midas.rl.networks import CriticEnsemble, ResidualActor, polyak_update
 
 DISTILLATION_TARGETS = ("best", "elites")
 ONLINE_ACTIONS = ("mean", "sample")
-EXPLORATION_NOISES = ("step", "chunk")
 WARMUP_ACTOR_TARGETS = ("executed", "base")
 WARMUP_ACTOR_SOURCES = ("mixed", "success")
 CHOICES = {"parl_ascent": ASCENTS, "distillation": DISTILLATION_LOSSES, "target_reduction": TARGET_REDUCTIONS,
@@ -98,26 +97,9 @@ class ResidualAgent(ResidualActorCritic):
             return chunks
         return chunks.clamp(*self.trust_box(base_chunk))
 
-    @torch.no_grad()
-    def act(self, embedding: torch.Tensor, base_chunk: torch.Tensor, base_noise: torch.Tensor | None = None,
-            decode=None, deterministic: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
-        """Evaluation: the mean chunk. Online: the mean or a sample (``online_action``), plus exploration noise."""
-        if deterministic:
-            return super().act(embedding, base_chunk, base_noise, decode, deterministic=True)
-        chunk, _ = super().act(embedding, base_chunk, base_noise, decode, deterministic=self.config.online_action == "mean")
-        if self.config.exploration_std:  # the noisy chunk stays in the box, and in the trust region when it is on
-            noise = self.chunk_noise(chunk.flatten(1), self.config.exploration_std).view_as(chunk)
-            noisy = (chunk + noise).clamp(-1.0, 1.0)
-            chunk = self.project(noisy.flatten(1)[:, None], base_chunk)[:, 0].view_as(chunk)
-        return chunk, base_noise
-
-    def chunk_noise(self, chunks: torch.Tensor, std: float) -> torch.Tensor:
-        """Gaussian noise of ``std`` for flattened chunks [..., C*A]: independent per value ("step"), or one offset per
-        action value held over the chunk's C steps ("chunk"), as ``exploration_noise`` says."""
-        steps, action_dim = self.chunk_shape
-        shape = (*chunks.shape[:-1], 1 if self.config.exploration_noise == "chunk" else steps, action_dim)
-        noise = std * torch.randn(shape, dtype=chunks.dtype, device=chunks.device)
-        return noise.expand(*chunks.shape[:-1], steps, action_dim).reshape(chunks.shape)
+    @property
+    def acts_with_mean(self) -> bool:
+        return self.config.online_action == "mean"
 
     # -- updates -------------------------------------------------------------------------------------------------------
     def critic_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
