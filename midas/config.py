@@ -222,10 +222,11 @@ class StageIIConfig:
     of 0.1; drawing the candidates with the same noise ranks chunks from the distribution the critics were trained
     on."""
     precision: str = "fp32"
-    """Precision of the critics' matmuls in TD updates and PA-RL: "fp32", or "bf16" (bfloat16 autocast: on a CPU with
+    """Precision of the critics' matmuls in TD updates and PA-RL: "fp32", "bf16" (bfloat16 autocast: on a CPU with
     AMX / AVX-512 BF16 the PA-RL ascent runs ~2x faster; weights, losses, TD targets and actions stay float32;
-    agreement with fp32 is tested, speed in benchmarks/update_cost.py). Not a paper setting: fp32 in the paper preset,
-    bf16 in the cpu preset."""
+    agreement with fp32 is tested, speed in benchmarks/update_cost.py), or "auto": bf16 where the CPU has AVX-512 BF16
+    or AMX, fp32 elsewhere (on an AVX2-only CPU bfloat16 is emulated, ~15x slower than fp32; the run's provenance
+    records what it resolved to). Not a paper setting: fp32 in the paper preset, auto in the cpu preset."""
     compile: bool = False
     """``torch.compile`` the critics' action-dependent forward in PA-RL's ranking, ascent and scoring, and the critics'
     forward (with its backward) in the TD update and its target (inductor fuses the LayerNorms, ReLUs and bf16 casts
@@ -367,8 +368,8 @@ class DiceRLConfig:
     exploration_noise: str = "step"
     """How ``exploration_std``'s noise varies over a chunk: "step" or "chunk", as ``stage2.exploration_noise``."""
     precision: str = "fp32"
-    """Precision of the critics' matmuls in DICE-RL's TD targets, critic loss, anchor filter and actor objective: "fp32"
-    or "bf16" (bfloat16 autocast, as ``stage2.precision``; weights, losses and targets stay float32). Not a paper
+    """Precision of the critics' matmuls in DICE-RL's TD targets, critic loss, anchor filter and actor objective: "fp32",
+    "bf16" or "auto" (bfloat16 autocast, as ``stage2.precision``; weights, losses and targets stay float32). Not a paper
     setting: fp32 in both presets until its success is checked against fp32."""
     compile: bool = False
     """``torch.compile`` the critics' action-dependent forward in the "parl" extraction's ranking and ascent (as
@@ -729,8 +730,9 @@ CPU_STAGE2_OVERRIDES: dict[str, Any] = dict(
     parl_steps=10,
     # not paper settings, only speed: bfloat16 matmuls (AMX here) and the compiled critic forwards; success with them
     # was within the noise of fp32 on four cells (results/stage2/update_cost_fast.md; measured before the output layer
-    # moved to fp32 and the TD update was compiled too)
-    precision="bf16",
+    # moved to fp32 and the TD update was compiled too); "auto" keeps fp32 on CPUs without AVX-512 BF16 / AMX, where
+    # bf16 is emulated (a critic update 1.59 s against 0.10 s in fp32 on a 2-core AVX2 EPYC, one thread)
+    precision="auto",
     compile=True,
     eval_every=500,
     curve_eval_episodes=20,  # the final evaluation keeps 50 episodes

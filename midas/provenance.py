@@ -55,11 +55,14 @@ def capture(argv: list[str] | None = None) -> dict[str, Any]:
     """The provenance of a command starting now; ``argv`` are its arguments after ``midas`` (default: sys.argv)."""
     import torch
 
+    from midas.rl.losses import cpu_has_fast_bf16
+
     command = shlex.join(["midas", *argv]) if argv is not None else shlex.join(sys.argv)
     return {"command": command, **git_state(), "started": _now(), "finished": None,
             "load_avg": {"start": _load(), "end": None},
             "machine": {"arch": platform.machine(), "cpu_count": os.cpu_count(),
-                        "torch_threads": torch.get_num_threads(), "omp_num_threads": os.environ.get("OMP_NUM_THREADS")},
+                        "torch_threads": torch.get_num_threads(), "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
+                        "cpu_bf16": cpu_has_fast_bf16()},  # what precision="auto" resolves to (bf16 if true)
             "python": platform.python_version(), "torch": torch.__version__}
 
 

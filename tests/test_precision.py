@@ -105,6 +105,26 @@ def test_unknown_precision_is_refused():
         DiceRLAgent(EMBED, (10, 4), dataclasses.replace(DiceRLConfig(), precision="fp8"))
 
 
+@pytest.mark.parametrize("fast_bf16", [True, False])
+def test_auto_precision_uses_bf16_only_where_the_cpu_has_it(fast_bf16, monkeypatch):
+    monkeypatch.setattr(losses, "cpu_has_fast_bf16", lambda: fast_bf16)
+    assert losses.resolved_precision("auto") == ("bf16" if fast_bf16 else "fp32")
+    assert (losses.resolved_precision("fp32"), losses.resolved_precision("bf16")) == ("fp32", "bf16")
+    layer = torch.nn.Linear(8, 8)
+    with matmul_precision("auto"):
+        out = layer(torch.randn(2, 8))
+    assert out.dtype == (torch.bfloat16 if fast_bf16 else torch.float32)
+    with pytest.raises(ValueError, match="fp8"):
+        losses.resolved_precision("fp8")
+
+
+def test_cpu_preset_picks_bf16_by_the_cpu_and_the_paper_preset_stays_fp32():
+    from midas.config import get_preset
+    assert get_preset("cpu").stage2.precision == "auto"
+    assert get_preset("paper").stage2.precision == "fp32"
+    ResidualAgent(EMBED, (10, 4), dataclasses.replace(StageIIConfig(), precision="auto"))  # accepted
+
+
 def test_dice_rl_bf16_updates_agree_with_fp32():
     """DICE-RL's fast path: the TD loss curve, the anchor filter's inputs and the actor objective stay close."""
     config = dataclasses.replace(DiceRLConfig(), hidden=(256, 256, 256), num_critics=4, action_samples=4)

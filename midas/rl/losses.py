@@ -5,6 +5,8 @@ Shapes: B states, K candidates per state, J critics, A' = C * A flattened chunk 
 
 from __future__ import annotations
 
+import functools
+
 import warnings
 import weakref
 
@@ -67,15 +69,33 @@ def best_refined(refined: torch.Tensor, q_after: torch.Tensor) -> torch.Tensor:
     return refined[torch.arange(refined.shape[0]), best][:, None]
 
 
-PRECISIONS = ("fp32", "bf16")
+PRECISIONS = ("fp32", "bf16", "auto")
+
+
+@functools.cache
+def cpu_has_fast_bf16() -> bool:
+    """Whether this CPU runs bfloat16 matmuls in hardware (AVX-512 BF16 or AMX). Without them oneDNN emulates
+    bfloat16: measured on a 2-core AVX2 EPYC, a critic update at batch 64 took 1.59 s in bf16 against 0.10 s in fp32."""
+    try:
+        return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
+    except AttributeError:  # a torch without these probes: assume none
+        return False
+
+
+def resolved_precision(precision: str) -> str:
+    """"fp32" or "bf16": ``precision`` itself, or for "auto" bf16 where :func:`cpu_has_fast_bf16` and fp32 elsewhere."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"Unknown precision {precision!r}: expected one of {PRECISIONS}.")
+    if precision == "auto":
+        return "bf16" if cpu_has_fast_bf16() else "fp32"
+    return precision
 
 
 def matmul_precision(precision: str):
     """A context in which the critics' matmuls run in bfloat16 ("bf16": AMX / AVX-512 BF16 on CPUs that have them,
-    tensor cores on GPUs) or as they are ("fp32"). Weights, losses, targets and actions stay float32."""
-    if precision not in PRECISIONS:
-        raise ValueError(f"Unknown precision {precision!r}: expected one of {PRECISIONS}.")
-    return torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16")
+    tensor cores on GPUs), as they are ("fp32"), or in bf16 only where the CPU has it ("auto"). Weights, losses,
+    targets and actions stay float32."""
+    return torch.autocast("cpu", dtype=torch.bfloat16, enabled=resolved_precision(precision) == "bf16")
 
 
 def ensemble_q_function(critics: CriticEnsemble, precision: str = "fp32", compiled: bool = False):
