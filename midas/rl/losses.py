@@ -6,7 +6,6 @@ Shapes: B states, K candidates per state, J critics, A' = C * A flattened chunk 
 from __future__ import annotations
 
 import functools
-
 import warnings
 import weakref
 
