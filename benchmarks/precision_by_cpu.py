@@ -19,7 +19,8 @@ from update_cost import CHUNK, EMBED, batch  # benchmarks/update_cost.py
 
 from midas.algos.residual import ResidualAgent
 from midas.config import get_preset
-from midas.rl.losses import cpu_has_fast_bf16, resolved_precision
+from midas.provenance import cpu_has_fast_bf16
+from midas.rl.losses import resolved_precision
 
 
 def main() -> None:

@@ -7,6 +7,7 @@ its result is written. Nothing here may fail a run: a fact that cannot be read i
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import platform
@@ -51,11 +52,22 @@ def _load() -> list[float] | None:
         return None
 
 
+@functools.cache
+def cpu_has_fast_bf16() -> bool:
+    """Whether this CPU runs bfloat16 matmuls in hardware (AVX-512 BF16 or AMX), which ``precision="auto"`` uses.
+    Without them oneDNN emulates bfloat16: on a 2-core AVX2 EPYC a critic update at batch 64 took 1.59 s in bf16
+    against 0.10 s in fp32 (results/stage2/update_cost_fast.md)."""
+    import torch
+
+    try:
+        return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
+    except AttributeError:  # a torch without these probes: assume none
+        return False
+
+
 def capture(argv: list[str] | None = None) -> dict[str, Any]:
     """The provenance of a command starting now; ``argv`` are its arguments after ``midas`` (default: sys.argv)."""
     import torch
-
-    from midas.rl.losses import cpu_has_fast_bf16
 
     command = shlex.join(["midas", *argv]) if argv is not None else shlex.join(sys.argv)
     return {"command": command, **git_state(), "started": _now(), "finished": None,

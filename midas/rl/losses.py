@@ -5,13 +5,13 @@ Shapes: B states, K candidates per state, J critics, A' = C * A flattened chunk 
 
 from __future__ import annotations
 
-import functools
 import warnings
 import weakref
 
 import torch
 import torch.nn.functional as F
 
+from midas.provenance import cpu_has_fast_bf16
 from midas.rl.networks import CriticEnsemble, ResidualActor
 
 
@@ -71,16 +71,6 @@ def best_refined(refined: torch.Tensor, q_after: torch.Tensor) -> torch.Tensor:
 PRECISIONS = ("fp32", "bf16", "auto")
 
 
-@functools.cache
-def cpu_has_fast_bf16() -> bool:
-    """Whether this CPU runs bfloat16 matmuls in hardware (AVX-512 BF16 or AMX). Without them oneDNN emulates
-    bfloat16: measured on a 2-core AVX2 EPYC, a critic update at batch 64 took 1.59 s in bf16 against 0.10 s in fp32."""
-    try:
-        return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
-    except AttributeError:  # a torch without these probes: assume none
-        return False
-
-
 def resolved_precision(precision: str) -> str:
     """"fp32" or "bf16": ``precision`` itself, or for "auto" bf16 where :func:`cpu_has_fast_bf16` and fp32 elsewhere."""
     if precision not in PRECISIONS:
@@ -102,6 +92,7 @@ def ensemble_q_function(critics: CriticEnsemble, precision: str = "fp32", compil
     ``precision``; the full forward of the TD update (``critic_loss``, the TD target), compiled once per ensemble and
     precision with ``compiled`` (as :func:`mean_q_function`)."""
     module = weakref.ref(critics)  # weakly, so that the cache below does not keep the ensemble alive
+    precision = resolved_precision(precision)  # here, not inside the function torch.compile traces
 
     def q(embedding: torch.Tensor, chunks: torch.Tensor, context: torch.Tensor | None = None) -> torch.Tensor:
         with matmul_precision(precision):
@@ -117,6 +108,7 @@ def mean_q_function(critics: CriticEnsemble, precision: str = "fp32", compiled: 
     (results/stage2/update_cost_fast.md).
     Where compilation fails (no C++ compiler, an unsupported platform) it warns once and runs eagerly."""
     module = weakref.ref(critics)
+    precision = resolved_precision(precision)
 
     def mean_q(features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         with matmul_precision(precision):
