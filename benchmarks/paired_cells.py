@@ -20,6 +20,22 @@ def success_by_cell(runs: list[dict], method: str) -> dict[tuple[str, int], floa
     return {(r["task"], r["seed"]): 100 * r["success_rate"] for r in runs if r["method"] == method}
 
 
+COLLAPSE_POINTS = 15.0  # issue 16's measure: a curve evaluation this far below pi_base^1 (the cell's BC)
+
+
+def collapse_points(curve: list[float], start: float) -> list[int]:
+    """Indices of a learning curve's evaluations (percent; index 0 is the one right after the warmup) that lie more
+    than COLLAPSE_POINTS below ``start``."""
+    return [i for i, point in enumerate(curve) if point < start - COLLAPSE_POINTS]
+
+
+def average(success: dict[tuple[str, int], float], cells: dict[tuple[str, int], float]) -> str:
+    """Mean success over ``cells`` ("-" unless ``success`` has every one of them, so the averages compare)."""
+    if not cells or any(cell not in success for cell in cells):
+        return "-"
+    return f"{sum(success[cell] for cell in cells) / len(cells):.1f}"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("cells", type=Path)
@@ -38,9 +54,27 @@ def main() -> None:
     label = args.label or f"{args.method} (new)"
     lines = [f"| cell | {' | '.join(methods)} | {label} | {label}: curve (%, every evaluation) |",
              "|---|" + "---|" * (len(methods) + 2)]
+    collapsed, collapsed_online = [], []
     for cell in sorted(new):
         row = [f"{reference[m][cell]:.0f}" if cell in reference[m] else "-" for m in methods]
-        lines.append(f"| {cell[0]} s{cell[1]} | {' | '.join(row)} | **{new[cell]:.0f}** | {curves[cell]} |")
+        start = reference.get("bc", {}).get(cell)
+        below = collapse_points(curves[cell], start) if start is not None else []
+        mark = ""
+        if below:
+            collapsed.append(cell)
+            mark = " (collapse)" if below[-1] > 0 else " (collapse right after the warmup only)"
+            if below[-1] > 0:
+                collapsed_online.append(cell)
+        lines.append(f"| {cell[0]} s{cell[1]} | {' | '.join(row)} | **{new[cell]:.0f}** | {curves[cell]}{mark} |")
+    averages = [average(reference[m], new) for m in methods]
+    lines.append(f"| **average over the {len(new)} cells** | {' | '.join(averages)} | **{average(new, new)}** | |")
+    if "bc" in reference:
+        def names(cells: list[tuple[str, int]]) -> str:
+            return f" ({', '.join(f'{t} s{s}' for t, s in cells)})" if cells else ""
+        lines += ["", f"Collapse (a curve evaluation more than {COLLAPSE_POINTS:.0f} points below the cell's BC, "
+                  f"pi_base^1): {len(collapsed)} of {len(new)} cells counting the evaluation right after the warmup"
+                  f"{names(collapsed)}; {len(collapsed_online)} of {len(new)} counting only the online ones"
+                  f"{names(collapsed_online)}."]
     lines += ["", f"Paired over the cells both have: {label} - reference method (percentage points).", "",
               "| against | n | mean | 95 % CI | p | |", "|---|---|---|---|---|---|"]
     for m in methods:

@@ -1,0 +1,46 @@
+"""benchmarks/paired_cells.py: one method's per-cell bench outputs paired against a reference table, with the
+average row and the collapse count of issue 16's measure."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "paired_cells.py"
+
+
+def run(task: str, seed: int, method: str, success: float, curve: list[float] | None = None) -> dict:
+    record = {"task": task, "seed": seed, "method": method, "success_rate": success}
+    if curve is not None:
+        record["curve"] = [{"env_steps": 500 * i, "success_rate": point} for i, point in enumerate(curve)]
+    return record
+
+
+def test_average_row_and_collapse_count(tmp_path):
+    cells = tmp_path / "cells"
+    for name, records in {
+        # BC 0.60: 0.40 right after the warmup is 20 points below (collapse), the online points are not
+        "a-s0": [run("a", 0, "midas", 0.90, [0.40, 0.70, 0.90])],
+        # BC 0.50: an online point 30 below
+        "a-s1": [run("a", 1, "midas", 0.70, [0.50, 0.20, 0.70])],
+        # BC 0.30: never more than 15 below (exactly 15 is not a collapse)
+        "b-s0": [run("b", 0, "midas", 0.50, [0.15, 0.30, 0.50])],
+    }.items():
+        (cells / name).mkdir(parents=True)
+        (cells / name / "results.json").write_text(json.dumps({"runs": records}))
+    reference = tmp_path / "reference.json"
+    reference.write_text(json.dumps({"runs": [
+        run("a", 0, "bc", 0.60), run("a", 1, "bc", 0.50), run("b", 0, "bc", 0.30),
+        run("a", 0, "dice-rl", 0.80), run("a", 1, "dice-rl", 0.60),  # b s0 missing: no average for dice-rl
+    ]}))
+    out = tmp_path / "table.md"
+    subprocess.run([sys.executable, str(SCRIPT), str(cells), "--reference", str(reference), "--label", "new",
+                    "--out", str(out)], check=True, capture_output=True, text=True)
+    text = out.read_text()
+    assert "| a s0 | 60 | 80 | **90** | [40, 70, 90] (collapse right after the warmup only) |" in text
+    assert "| a s1 | 50 | 60 | **70** | [50, 20, 70] (collapse) |" in text
+    assert "| b s0 | 30 | - | **50** | [15, 30, 50] |" in text
+    assert "| **average over the 3 cells** | 46.7 | - | **70.0** | |" in text
+    assert "2 of 3 cells counting the evaluation right after the warmup (a s0, a s1); 1 of 3 counting only the " \
+           "online ones (a s1)." in text
+    assert "| bc | 3 | +23.3 |" in text
