@@ -68,6 +68,15 @@ def main() -> None:
         lines.append(f"| {cell[0]} s{cell[1]} | {' | '.join(row)} | **{new[cell]:.0f}** | {curves[cell]}{mark} |")
     averages = [average(reference[m], new) for m in methods]
     lines.append(f"| **average over the {len(new)} cells** | {' | '.join(averages)} | **{average(new, new)}** | |")
+    if "bc" in reference:  # the same count for every reference method that has learning curves, over the same cells
+        counts = []
+        for m in methods:
+            curves_m = {(r["task"], r["seed"]): [100 * c["success_rate"] for c in r["curve"]]
+                        for r in reference_runs if r["method"] == m and r.get("curve")}
+            counts.append(f"{sum(bool(collapse_points(curves_m[c], reference['bc'][c])) for c in new)}"
+                          if all(c in curves_m and c in reference["bc"] for c in new) else "-")
+        lines.append(f"| cells whose curve dips > {COLLAPSE_POINTS:.0f} points below BC | {' | '.join(counts)} | "
+                     f"**{len(collapsed)}** | |")
     if "bc" in reference:
         def names(cells: list[tuple[str, int]]) -> str:
             return f" ({', '.join(f'{t} s{s}' for t, s in cells)})" if cells else ""

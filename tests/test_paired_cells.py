@@ -32,15 +32,18 @@ def test_average_row_and_collapse_count(tmp_path):
     reference.write_text(json.dumps({"runs": [
         run("a", 0, "bc", 0.60), run("a", 1, "bc", 0.50), run("b", 0, "bc", 0.30),
         run("a", 0, "dice-rl", 0.80), run("a", 1, "dice-rl", 0.60),  # b s0 missing: no average for dice-rl
+        run("a", 0, "dsrl", 0.6, [0.6]), run("a", 1, "dsrl", 0.3, [0.3]), run("b", 0, "dsrl", 0.3, [0.3]),
     ]}))
     out = tmp_path / "table.md"
     subprocess.run([sys.executable, str(SCRIPT), str(cells), "--reference", str(reference), "--label", "new",
                     "--out", str(out)], check=True, capture_output=True, text=True)
     text = out.read_text()
-    assert "| a s0 | 60 | 80 | **90** | [40, 70, 90] (collapse right after the warmup only) |" in text
-    assert "| a s1 | 50 | 60 | **70** | [50, 20, 70] (collapse) |" in text
-    assert "| b s0 | 30 | - | **50** | [15, 30, 50] |" in text
-    assert "| **average over the 3 cells** | 46.7 | - | **70.0** | |" in text
+    assert "| a s0 | 60 | 80 | 60 | **90** | [40, 70, 90] (collapse right after the warmup only) |" in text
+    assert "| a s1 | 50 | 60 | 30 | **70** | [50, 20, 70] (collapse) |" in text
+    assert "| b s0 | 30 | - | 30 | **50** | [15, 30, 50] |" in text
+    assert "| **average over the 3 cells** | 46.7 | - | 40.0 | **70.0** | |" in text
+    # bc has no curves, dice-rl lacks b s0; dsrl's a s1 curve (30 against BC 50) is the one dip
+    assert "| cells whose curve dips > 15 points below BC | - | - | 1 | **2** | |" in text
     assert "2 of 3 cells counting the evaluation right after the warmup (a s0, a s1); 1 of 3 counting only the " \
            "online ones (a s1)." in text
     assert "| bc | 3 | +23.3 |" in text
