@@ -77,7 +77,7 @@ def main() -> None:
                           if all(c in curves_m and c in reference["bc"] for c in new) else "-")
         lines.append(f"| cells whose curve dips > {COLLAPSE_POINTS:.0f} points below BC | {' | '.join(counts)} | "
                      f"**{len(collapsed)}** | |")
-    if "bc" in reference:
+
         def names(cells: list[tuple[str, int]]) -> str:
             return f" ({', '.join(f'{t} s{s}' for t, s in cells)})" if cells else ""
         lines += ["", f"Collapse (a curve evaluation more than {COLLAPSE_POINTS:.0f} points below the cell's BC, "
