@@ -20,6 +20,12 @@ def success_by_cell(runs: list[dict], method: str) -> dict[tuple[str, int], floa
     return {(r["task"], r["seed"]): 100 * r["success_rate"] for r in runs if r["method"] == method}
 
 
+def curves_by_cell(runs: list[dict], method: str) -> dict[tuple[str, int], list[float]]:
+    """Each cell's learning curve (success in percent, every evaluation) for the runs of ``method`` that have one."""
+    return {(r["task"], r["seed"]): [100 * c["success_rate"] for c in r["curve"]]
+            for r in runs if r["method"] == method and r.get("curve")}
+
+
 COLLAPSE_POINTS = 15.0  # issue 16's measure: a curve evaluation this far below pi_base^1 (the cell's BC)
 
 
@@ -46,8 +52,8 @@ def main() -> None:
     args = parser.parse_args()
     new_runs = [r for f in sorted(args.cells.glob("*/results.json")) for r in json.loads(f.read_text())["runs"]]
     new = success_by_cell(new_runs, args.method)
-    curves = {(r["task"], r["seed"]): [round(100 * c["success_rate"]) for c in r.get("curve", [])]
-              for r in new_runs if r["method"] == args.method}
+    curves = {cell: [round(point) for point in curve]
+              for cell, curve in curves_by_cell(new_runs, args.method).items()}
     reference_runs = json.loads(args.reference.read_text())["runs"]
     methods = sorted({r["method"] for r in reference_runs if r["method"] != "zero-shot"})
     reference = {m: success_by_cell(reference_runs, m) for m in methods}
@@ -58,21 +64,20 @@ def main() -> None:
     for cell in sorted(new):
         row = [f"{reference[m][cell]:.0f}" if cell in reference[m] else "-" for m in methods]
         start = reference.get("bc", {}).get(cell)
-        below = collapse_points(curves[cell], start) if start is not None else []
+        below = collapse_points(curves.get(cell, []), start) if start is not None else []
         mark = ""
         if below:
             collapsed.append(cell)
             mark = " (collapse)" if below[-1] > 0 else " (collapse right after the warmup only)"
             if below[-1] > 0:
                 collapsed_online.append(cell)
-        lines.append(f"| {cell[0]} s{cell[1]} | {' | '.join(row)} | **{new[cell]:.0f}** | {curves[cell]}{mark} |")
+        lines.append(f"| {cell[0]} s{cell[1]} | {' | '.join(row)} | **{new[cell]:.0f}** | {curves.get(cell, [])}{mark} |")
     averages = [average(reference[m], new) for m in methods]
     lines.append(f"| **average over the {len(new)} cells** | {' | '.join(averages)} | **{average(new, new)}** | |")
     if "bc" in reference:  # the same count for every reference method that has learning curves, over the same cells
         counts = []
         for m in methods:
-            curves_m = {(r["task"], r["seed"]): [100 * c["success_rate"] for c in r["curve"]]
-                        for r in reference_runs if r["method"] == m and r.get("curve")}
+            curves_m = curves_by_cell(reference_runs, m)
             counts.append(f"{sum(bool(collapse_points(curves_m[c], reference['bc'][c])) for c in new)}"
                           if all(c in curves_m and c in reference["bc"] for c in new) else "-")
         lines.append(f"| cells whose curve dips > {COLLAPSE_POINTS:.0f} points below BC | {' | '.join(counts)} | "
