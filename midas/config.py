@@ -190,6 +190,12 @@ class StageIIConfig:
     """Add the clipped base chunk clip(a_base, -1, 1) to the N candidates (N + 1 ranked, refined if among the top M), so
     that the target can always fall back to the data's chunk. Not in the text (Algorithm 1: N candidates from pi_res);
     the authors' release does it (``b_o_n=1``), so the paper preset follows it. False: the N actor samples only."""
+    parl_data_candidate: bool = False
+    """Add each transition's executed chunk (the demonstration's on demos, the noisy online chunk on rollouts) to the
+    ranked candidates, clipped to the box (and the trust region, if on). Not in the paper or the release: an
+    in-sample candidate, whose Q the critics fit directly by TD, so best-of-N can prefer an explored chunk that paid
+    off without trusting the critics' extrapolation to chunks never tried (the sample MSE shrinks the actor's std to
+    its floor, so its N samples are one chunk and PA-RL otherwise chooses only between it and the base chunk)."""
     distillation_target: str = "best"
     """What PA-RL distils: "best", the single refined elite with the highest mean Q after the ascent (eq. parl_refine
     distils "the optimized chunk a*", and the authors' release takes the argmax), or "elites", all M refined elites

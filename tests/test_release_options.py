@@ -66,6 +66,32 @@ def test_base_candidate_wins_when_the_critic_prefers_the_data_and_then_is_the_ta
         assert metrics["target_base_gap"] > 0.05
 
 
+@pytest.mark.parametrize("data_candidate", [True, False])
+def test_executed_chunk_is_a_candidate_and_the_target_when_the_critic_prefers_it(data_candidate, monkeypatch):
+    seen = {}
+
+    def spy(actor, embedding, base_chunk, refined, kind="mse", learn_std=False):
+        seen["target"] = refined
+        return distillation_loss(actor, embedding, base_chunk, refined, kind, learn_std)
+
+    monkeypatch.setattr("midas.algos.residual.distillation_loss", spy)
+    torch.manual_seed(0)
+    agent = tiny_agent(parl_data_candidate=data_candidate, parl_steps=0, actor_init_std=0.05)
+    base = torch.rand(4, *CHUNK) * 1.2 - 0.6
+    executed = (base + 0.3 * torch.randn_like(base)).clamp(-1, 1)  # an explored chunk, away from base and actor
+    agent.critics = PeakedCritic(executed.flatten(1))
+    agent.actor_update(batch_with_base(base) | {"chunk": executed})
+    gap = (seen["target"][:, 0] - executed.flatten(1)).abs().max().item()
+    assert gap == 0.0 if data_candidate else gap > 0.05
+
+
+def test_elites_may_count_the_executed_chunk_among_the_ranked_candidates():
+    small = dict(bottleneck_dim=4, hidden=(16, 16), num_critics=3, candidates=2)
+    assert ResidualAgent(EMBED, CHUNK, StageIIConfig(**small, elites=4, parl_data_candidate=True)).config.elites == 4
+    with pytest.raises(MidasError, match="executed chunk"):
+        ResidualAgent(EMBED, CHUNK, StageIIConfig(**small, elites=5, parl_data_candidate=True))
+
+
 def test_best_refined_picks_the_highest_q_elite_per_state():
     refined = torch.arange(2 * 3 * 4, dtype=torch.float32).view(2, 3, 4)
     q_after = torch.tensor([[0.1, 0.9, 0.5], [2.0, -1.0, 1.0]])

@@ -60,10 +60,12 @@ class ResidualAgent(ResidualActorCritic):
                 raise MidasError(f"stage2.{name} is {getattr(config, name)}: expected {expected}.")
         if config.residual_scale and config.distillation == "nll":
             raise MidasError("stage2.distillation=nll needs the executed-chunk actor: expected stage2.residual_scale=0.")
-        ranked = config.candidates + config.parl_base_candidate  # PA-RL's top-M is taken among these
+        ranked = config.candidates + config.parl_base_candidate + config.parl_data_candidate  # top-M among these
+        extra = (" + the base chunk" if config.parl_base_candidate else "") + (
+            " + the executed chunk" if config.parl_data_candidate else "")
         if config.elites > ranked:
             raise MidasError(f"stage2.elites is {config.elites}: expected at most the {ranked} ranked PA-RL candidates"
-                             f" (stage2.candidates{' + the base chunk' if config.parl_base_candidate else ''}).")
+                             f" (stage2.candidates{extra}).")
         self.config, self.chunk_shape, self.gamma = config, tuple(chunk_shape), gamma
         self.warmup_actor_source = config.warmup_actor_source  # where the loop draws the warmup actor batches
         self.demo_chunk_stride = config.demo_chunk_stride or None
@@ -129,8 +131,8 @@ class ResidualAgent(ResidualActorCritic):
         return {"warmup_actor_loss": loss.item()}
 
     def actor_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
-        """PA-RL: N candidates from pi_res per state (and the clipped base chunk), top-M by mean Q, gradient ascent on Q,
-        distil the best refined elite (or all M)."""
+        """PA-RL: N candidates from pi_res per state (and the clipped base chunk, and the executed chunk), top-M by mean
+        Q, gradient ascent on Q, distil the best refined elite (or all M)."""
         c = self.config
         base = batch["base_chunk"].flatten(1).clamp(-1.0, 1.0)[:, None]  # [B, 1, A']
         with torch.no_grad():
@@ -140,6 +142,9 @@ class ResidualAgent(ResidualActorCritic):
             candidates = self.project(candidates, batch["base_chunk"])
             if c.parl_base_candidate:
                 candidates = torch.cat([candidates, base], dim=1)
+            if c.parl_data_candidate:  # in-sample: the chunk this transition executed
+                executed = self.project(batch["chunk"].flatten(1).clamp(-1.0, 1.0)[:, None], batch["base_chunk"])
+                candidates = torch.cat([candidates, executed], dim=1)
         box = self.trust_box(batch["base_chunk"]) if self.trust_radius is not None else (None, None)
         # The distillation regresses the actor's unprojected mean onto the in-box elites, so it is pulled inside.
         refined, q_before, q_after = refine_elites(self.critics, batch["embedding"], candidates, c.elites,
