@@ -241,40 +241,53 @@ class Bench:
         """Run ``call`` on the backend unless ``done`` exists (or its ``resume`` where its run folder was started)."""
         self.backend.execute(Step(call, str(log), str(done), self.cwd, resume))
 
-    def _prerequisites(self, task: str, seed: int) -> list[Call]:
-        """The demos and pi_base^K of (task, seed), made once and shared by every method: the (task, seed) folder's
-        lock is waited for, so that a second worker, or a second bench over the same runs folder, finds them made."""
+    def _prerequisite_calls(self, task: str, seed: int) -> list[Call]:
+        """The calls that make the demos and pi_base^K of (task, seed)."""
         c, folder = self.config, self.folder(task, seed)
         demos = Call("demos", task=task, num=c.num_demos, seed=seed, reset=c.reset, out=str(folder / "demos"),
                      overwrite=True, quiet=True)
         stage1 = Call("bc", task=task, demos=str(folder / "demos"), out=str(folder / "stage1"), seed=seed,
                       preset=c.preset, quiet=True, base=c.base, set=tuple(c.overrides), tensorboard=c.tensorboard)
+        return [demos, stage1]
+
+    def _prerequisites(self, task: str, seed: int) -> list[Call]:
+        """Make the demos and pi_base^K of (task, seed) once, shared by every method: the (task, seed) folder's lock is
+        waited for, so that a second worker, or a second bench over the same runs folder, finds them made."""
+        folder = self.folder(task, seed)
+        demos, stage1 = calls = self._prerequisite_calls(task, seed)
         with run_lock(folder, "bench", wait=True):  # held here, by the bench, wherever the steps run
             self.step(demos, folder / "demos.log", folder / "demos" / "meta" / "info.json")
             self.step(stage1, folder / "stage1.log", folder / "stage1" / "policy" / "config.json")
-        return [demos, stage1]
+        return calls
 
     def result_path(self, task: str, method: str, seed: int) -> Path:
         folder = self.folder(task, seed)
         return folder / f"{method}.eval.json" if method_spec(method).kind == "eval" else folder / method / "final_eval.json"
 
-    def run_one(self, task: str, method: str, seed: int) -> dict[str, Any]:
-        """Make (task, method, seed) if it is not finished; return its record."""
+    def needs_base(self, method: str) -> bool:
+        spec = method_spec(method)
+        return spec.policy == "stage1" or spec.kind == "rl"
+
+    def method_call(self, task: str, method: str, seed: int) -> tuple[Call, Call | None]:
+        """The call that makes (task, method, seed) from its prerequisites, and the call that resumes it (None for an
+        evaluation)."""
         c, spec, folder = self.config, method_spec(method), self.folder(task, seed)
-        result = self.result_path(task, method, seed)
-        calls = self._prerequisites(task, seed) if spec.policy == "stage1" or spec.kind == "rl" else []
         policy = str(folder / "stage1") if spec.policy == "stage1" else c.base
         if spec.kind == "eval":
-            call = Call("eval", task=task, episodes=c.episodes, reset=c.reset, seed=EVAL_SEED_OFFSET + seed,
-                        json=str(result), quiet=True, policy=policy)
-            self.step(call, folder / f"{method}.log", result)
-        else:
-            run_dir, command = folder / method, "rl" if spec.kind == "rl" else "filtered-bc"
-            sets = (*c.overrides, *spec.overrides, f"stage2.eval_episodes={c.episodes}")
-            call = Call(command, task=task, demos=str(folder / "demos"), reset=c.reset, seed=seed, preset=c.preset,
-                        out=str(run_dir), quiet=True, base=policy, set=sets, tensorboard=c.tensorboard)
-            resume = Call(command, resume=str(run_dir), quiet=True, tensorboard=c.tensorboard)
-            self.step(call, folder / f"{method}.log", result, resume)
+            return Call("eval", task=task, episodes=c.episodes, reset=c.reset, seed=EVAL_SEED_OFFSET + seed,
+                        json=str(self.result_path(task, method, seed)), quiet=True, policy=policy), None
+        run_dir, command = folder / method, "rl" if spec.kind == "rl" else "filtered-bc"
+        sets = (*c.overrides, *spec.overrides, f"stage2.eval_episodes={c.episodes}")
+        return (Call(command, task=task, demos=str(folder / "demos"), reset=c.reset, seed=seed, preset=c.preset,
+                     out=str(run_dir), quiet=True, base=policy, set=sets, tensorboard=c.tensorboard),
+                Call(command, resume=str(run_dir), quiet=True, tensorboard=c.tensorboard))
+
+    def run_one(self, task: str, method: str, seed: int) -> dict[str, Any]:
+        """Make (task, method, seed) if it is not finished; return its record."""
+        result = self.result_path(task, method, seed)
+        calls = self._prerequisites(task, seed) if self.needs_base(method) else []
+        call, resume = self.method_call(task, method, seed)
+        self.step(call, self.folder(task, seed) / f"{method}.log", result, resume)
         return record(task, method, seed, result, [*calls, call])
 
     # -- the grid ------------------------------------------------------------------------------------------------------
@@ -324,8 +337,12 @@ class Bench:
         return records
 
     def record_if_done(self, task: str, method: str, seed: int) -> dict[str, Any] | None:
+        """The record of a run that an earlier invocation finished, with the commands that made it."""
         path = self.result_path(task, method, seed)
-        return record(task, method, seed, path, []) if path.exists() else None
+        if not path.exists():
+            return None
+        calls = self._prerequisite_calls(task, seed) if self.needs_base(method) else []
+        return record(task, method, seed, path, [*calls, self.method_call(task, method, seed)[0]])
 
     def finished(self, merge: list[Path] = ()) -> list[dict[str, Any]]:
         """Records of the finished runs of the grid; a cell without a finished run folder is taken from the per-run
@@ -534,8 +551,10 @@ def paired_lines(paired: list[dict[str, Any]]) -> list[str]:
 
 def with_source(rec: dict[str, Any], folder: Path, own: bool) -> dict[str, Any]:
     """A per-run record read from a results folder, its ``source`` that folder; a record that this bench's own folder
-    holds keeps the source it was merged from, so that reporting again does not lose where it came from."""
-    return rec | {"source": rec["source"] if own and rec.get("source") else str(folder)}
+    holds keeps the source it was merged from, so that reporting again does not lose where it came from. An absolute
+    folder is written relative to the working directory, so that committed tables name no machine's paths."""
+    shown = os.path.relpath(folder) if folder.is_absolute() else str(folder)
+    return rec | {"source": rec["source"] if own and rec.get("source") else shown}
 
 
 def source_lines(sources: dict[str, int], records: list[dict[str, Any]]) -> list[str]:

@@ -31,6 +31,8 @@ def test_bench_runs_the_grid_and_resumes_without_redoing_finished_runs(tmp_path,
     assert midas_run["episodes"] == 2 and midas_run["curve"] and "midas rl" in midas_run["commands"][-1]
     assert (out / "curves" / "door-unlock.png").exists() and (out / "runs" / "door-unlock-midas-s0.json").exists()
     bc_run = next(r for r in results["runs"] if r["method"] == "bc")
+    # bc finished in the first invocation: its record in the second still names the commands that made it
+    assert [c.split()[1] for c in bc_run["commands"]] == ["demos", "bc", "eval"]
     assert midas_run["wall_minutes"] >= 0 and bc_run["wall_minutes"] >= 0  # the RL run and the evaluation timed themselves
     # provenance: what each run ran with, recorded by its midas command when it ran
     for run in results["runs"]:
@@ -97,15 +99,16 @@ def test_report_only_merges_the_records_of_other_benches(tmp_path, capsys):
     assert main(argv) == 0
     assert "| door-unlock | - | - |" in (tmp_path / "merged" / "table.md").read_text()  # nothing finished here
     assert main([*argv, "--merge", str(other)]) == 0
+    shown = os.path.relpath(other)  # an absolute --merge folder is written relative to the working directory
     table = (tmp_path / "merged" / "table.md").read_text()
     assert "| door-unlock | **60.0 ± 0.0** | - |" in table
-    assert f"| 1 | {other} |" in table and "1 without provenance" in table  # written before provenance was kept
+    assert f"| 1 | {shown} |" in table and "1 without provenance" in table  # written before provenance was kept
     merged = json.loads((tmp_path / "merged" / "results.json").read_text())["runs"][0]
-    assert merged["source"] == str(other) and merged["provenance"] is None
+    assert merged["source"] == shown and merged["provenance"] is None
     assert main(argv) == 0  # now read back from this bench's own per-run JSON, which keeps where it came from
-    assert f"| 1 | {other} |" in (tmp_path / "merged" / "table.md").read_text()
+    assert f"| 1 | {shown} |" in (tmp_path / "merged" / "table.md").read_text()
     own = json.loads((tmp_path / "merged" / "runs" / "door-unlock-zero-shot-s0.json").read_text())
-    assert own["source"] == str(other)
+    assert own["source"] == shown
     (other / "runs" / "door-unlock-zero-shot-s0.json").write_text(json.dumps({"task": "door-unlock"}))
     (tmp_path / "merged" / "runs" / "door-unlock-zero-shot-s0.json").unlink()
     capsys.readouterr()
