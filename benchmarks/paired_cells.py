@@ -2,8 +2,9 @@
 reference bench (a Table 1), paired over the (task, seed) cells both have.
 
 Run:  python benchmarks/paired_cells.py CELLS_DIR --method midas --reference results/table1-defaults/results.json \
-          [--label "MiDAS, chunk noise"] [--out results/.../table.md]
-CELLS_DIR holds bench ``--out`` folders (each with a results.json); the method's runs in them are the new column. Each
+          [--label "MiDAS, chunk noise"] [--also OTHER_CELLS_DIR METHOD LABEL] [--out results/.../table.md]
+CELLS_DIR holds bench ``--out`` folders (each with a results.json); the method's runs in them are the new column.
+``--also`` adds another cells folder's runs of METHOD as one more reference column named LABEL. Each
 comparison prints n, the mean difference, its 95 % bootstrap interval and the sign-flip p-value (``midas.stats``).
 """
 
@@ -14,6 +15,11 @@ import json
 from pathlib import Path
 
 from midas.stats import compare
+
+
+def cell_runs(folder: Path) -> list[dict]:
+    """Every run record of the bench results folders under ``folder`` (one per cell)."""
+    return [r for f in sorted(folder.glob("*/results.json")) for r in json.loads(f.read_text())["runs"]]
 
 
 def success_by_cell(runs: list[dict], method: str) -> dict[tuple[str, int], float]:
@@ -48,13 +54,17 @@ def main() -> None:
     parser.add_argument("--method", default="midas")
     parser.add_argument("--reference", type=Path, required=True)
     parser.add_argument("--label", default=None, help="the new column's name (default: METHOD (new))")
+    parser.add_argument("--also", nargs=3, action="append", default=[], metavar=("CELLS_DIR", "METHOD", "LABEL"),
+                        help="another cells folder whose METHOD runs join the reference as column LABEL")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
-    new_runs = [r for f in sorted(args.cells.glob("*/results.json")) for r in json.loads(f.read_text())["runs"]]
+    new_runs = cell_runs(args.cells)
     new = success_by_cell(new_runs, args.method)
     curves = {cell: [round(point) for point in curve]
               for cell, curve in curves_by_cell(new_runs, args.method).items()}
     reference_runs = json.loads(args.reference.read_text())["runs"]
+    for folder, method, name in args.also:
+        reference_runs += [r | {"method": name} for r in cell_runs(Path(folder)) if r["method"] == method]
     methods = sorted({r["method"] for r in reference_runs if r["method"] != "zero-shot"})
     reference = {m: success_by_cell(reference_runs, m) for m in methods}
     label = args.label or f"{args.method} (new)"

@@ -195,7 +195,9 @@ class StageIIConfig:
     ranked candidates, clipped to the box (and the trust region, if on). Not in the paper or the release: an
     in-sample candidate, whose Q the critics fit directly by TD, so best-of-N can prefer an explored chunk that paid
     off without trusting the critics' extrapolation to chunks never tried (the sample MSE shrinks the actor's std to
-    its floor, so its N samples are one chunk and PA-RL otherwise chooses only between it and the base chunk)."""
+    its floor, so its N samples are one chunk and PA-RL otherwise chooses only between it and the base chunk).
+    Measured on the cpu preset with chunk noise: bin-picking seed 1 12 %, hand-insert seed 1 24 %, against 30 and 48 %
+    without it (results/stage2-chunk-noise/probes/README.md)."""
     distillation_target: str = "best"
     """What PA-RL distils: "best", the single refined elite with the highest mean Q after the ascent (eq. parl_refine
     distils "the optimized chunk a*", and the authors' release takes the argmax), or "elites", all M refined elites

@@ -47,3 +47,19 @@ def test_average_row_and_collapse_count(tmp_path):
     assert "2 of 3 cells counting the evaluation right after the warmup (a s0, a s1); 1 of 3 counting only the " \
            "online ones (a s1)." in text
     assert "| bc | 3 | +23.3 |" in text
+
+
+def test_also_adds_another_cells_folder_as_a_reference_column(tmp_path):
+    cells, other = tmp_path / "cells", tmp_path / "other"
+    for folder, method, success in [(cells, "midas", 0.9), (other, "dice-rl-held-noise", 0.7)]:
+        (folder / "a-s0").mkdir(parents=True)
+        (folder / "a-s0" / "results.json").write_text(json.dumps({"runs": [
+            run("a", 0, "bc", 0.5), run("a", 0, method, success, [0.5, success])]}))
+    reference = tmp_path / "reference.json"
+    reference.write_text(json.dumps({"runs": [run("a", 0, "bc", 0.5)]}))
+    text = subprocess.run([sys.executable, str(SCRIPT), str(cells), "--reference", str(reference), "--label", "new",
+                           "--also", str(other), "dice-rl-held-noise", "held"],
+                          check=True, capture_output=True, text=True).stdout
+    assert "| cell | bc | held | new |" in text
+    assert "| a s0 | 50 | 70 | **90** |" in text
+    assert "| held | 1 | +20.0 |" in text
