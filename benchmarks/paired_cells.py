@@ -19,7 +19,10 @@ from midas.stats import compare
 
 def cell_runs(folder: Path) -> list[dict]:
     """Every run record of the bench results folders under ``folder`` (one per cell)."""
-    return [r for f in sorted(folder.glob("*/results.json")) for r in json.loads(f.read_text())["runs"]]
+    files = sorted(folder.glob("*/results.json"))
+    if not files:
+        raise SystemExit(f"{folder} holds no */results.json: expected a folder of midas bench --out folders.")
+    return [r for f in files for r in json.loads(f.read_text())["runs"]]
 
 
 def success_by_cell(runs: list[dict], method: str) -> dict[tuple[str, int], float]:
@@ -64,7 +67,10 @@ def main() -> None:
               for cell, curve in curves_by_cell(new_runs, args.method).items()}
     reference_runs = json.loads(args.reference.read_text())["runs"]
     for folder, method, name in args.also:
-        reference_runs += [r | {"method": name} for r in cell_runs(Path(folder)) if r["method"] == method]
+        also = [r | {"method": name} for r in cell_runs(Path(folder)) if r["method"] == method]
+        if not also:
+            raise SystemExit(f"--also {folder} has no runs of method {method!r}: expected a method its benches ran.")
+        reference_runs += also
     methods = sorted({r["method"] for r in reference_runs if r["method"] != "zero-shot"})
     reference = {m: success_by_cell(reference_runs, m) for m in methods}
     label = args.label or f"{args.method} (new)"
