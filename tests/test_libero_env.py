@@ -2,6 +2,7 @@
 shapes, spec, chunked rewards, step limit and seeded resets (skipped cleanly without the extra)."""
 
 import importlib.util
+import json
 import os
 import subprocess
 import sys
@@ -211,3 +212,26 @@ def test_midas_demos_collects_a_libero_task_end_to_end(tmp_path, capsys):
     (episode,) = read_episodes(out)
     assert episode.task == "libero-10-5" and episode.success and episode.reset["kind"] == "full"
     assert episode.states.shape[1] == 114 and episode.actions.shape[1] == 7
+
+
+@needs_libero
+def test_midas_bc_then_rl_on_a_libero_task(tmp_path, capsys):
+    """Both stages on libero-10-5 with the shipped LIBERO generalist: a scripted demonstration (LIBERO's 500-step
+    horizon), Stage I for 5 steps, then a tiny Stage II in LIBERO's chunked MDP cut to 50-step episodes."""
+    from midas.cli import main
+    from tests.test_cli import TINY_ADAPT
+
+    demos, bc, rl = tmp_path / "demos", tmp_path / "bc", tmp_path / "rl"
+    assert main(["demos", "--task", "libero-10-5", "--num", "1", "--out", str(demos), "--quiet"]) == 0
+    assert main(["bc", "--task", "libero-10-5", "--demos", str(demos), "--out", str(bc), "--quiet",
+                 "--set", "stage1.train.steps=5"]) == 0
+    stage2 = [a for s in TINY_ADAPT if s.startswith(("stage2.", "env.", "replay.")) for a in ("--set", s)]
+    assert main(["rl", "--task", "libero-10-5", "--demos", str(demos), "--base", str(bc / "policy"), "--out", str(rl),
+                 "--quiet", *stage2]) == 0
+    rows = [json.loads(line) for line in (rl / "metrics.jsonl").read_text().splitlines()]
+    episodes = [r for r in rows if r["phase"] in ("collect", "online")]
+    assert episodes and all(r["chunks"] == 5 and r["length"] == 50 for r in episodes if not r["success"])
+    assert all(r["td_target"] <= 0 for r in rows if "td_target" in r)  # rewards are -1 per chunk and 0 on success
+    final = json.loads((rl / "final_eval.json").read_text())
+    assert final["task"] == "libero-10-5" and len(final["lengths"]) == 2 and max(final["lengths"]) <= 50
+    assert json.loads((rl / "policy/config.json").read_text())["chunk_shape"] == [10, 7]
