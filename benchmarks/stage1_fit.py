@@ -1,0 +1,81 @@
+"""Stage I diagnosis: how closely does a policy reproduce its demonstrations' chunks, open loop?
+
+For every chunk window of the demonstrations (one per primitive step, as Stage I trains on them), the policy samples
+a chunk from the demonstrated state (flow noise seeded) and the mean |sampled - demonstrated| is reported per action
+dimension, over all values and over each chunk's first action. A policy that fails in closed loop while its open-loop
+error is small suffers from compounding error; one whose error is large is under-fitted (more Stage I steps).
+
+Run:  python benchmarks/stage1_fit.py --demos runs/bench/libero-10-2/s0/demos --policy runs/bench/libero-10-2/s0/stage1
+          [--policy OTHER ...] [--base] [--json fit.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import torch
+
+from midas.config import EnvConfig
+from midas.data.episodes import read_episodes
+from midas.data.replay import episode_to_chunks
+from midas.envs.registry import find_task
+from midas.policies.folders import default_generalist
+from midas.policies.loading import load_policy
+
+
+def open_loop_error(policy, states: torch.Tensor, chunks: torch.Tensor, instruction: str, seed: int,
+                    batch: int = 64) -> torch.Tensor:
+    """|sampled - demonstrated| [N, C, A] of ``policy``'s chunks at ``states`` [N, S]."""
+    generator = torch.Generator().manual_seed(seed)
+    errors = []
+    with torch.no_grad():
+        for lo in range(0, len(states), batch):
+            rows = states[lo:lo + batch]
+            noise = torch.randn((len(rows), *policy.noise_shape), generator=generator)
+            sampled = policy.sample({"state": rows, "instruction": [instruction] * len(rows)}, noise)
+            errors.append((sampled - chunks[lo:lo + batch]).abs())
+    return torch.cat(errors)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--demos", required=True, help="a dataset folder (midas demos) of one task")
+    parser.add_argument("--policy", action="append", default=[], help="a policy or run folder (repeatable)")
+    parser.add_argument("--base", action="store_true", help="also the generalist midas ships for the task's family")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the flow noise")
+    parser.add_argument("--json", help="write the numbers here")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    episodes = read_episodes(args.demos)
+    tasks = sorted({e.task for e in episodes})
+    if len(tasks) != 1:
+        raise SystemExit(f"{args.demos}: holds demonstrations of {tasks}: expected one task.")
+    family, _ = find_task(tasks[0])
+    env_config = EnvConfig(family=family.name)
+    windows = [episode_to_chunks(e, env_config, stride=1) for e in episodes]
+    states = torch.as_tensor(sum((list(w["state"]) for w in windows), []))
+    chunks = torch.as_tensor(sum((list(w["chunk"]) for w in windows), []))
+    policies = {folder: folder for folder in args.policy}  # label -> folder
+    if args.base:
+        policies[f"shipped generalist ({family.name})"] = str(default_generalist(family.name))
+    if not policies:
+        raise SystemExit("Nothing to measure: expected --policy FOLDER (repeatable) or --base.")
+    report = {"demos": args.demos, "task": tasks[0], "episodes": len(episodes), "windows": len(states),
+              "demo_action_std": chunks.std(dim=(0, 1)).tolist(), "seed": args.seed, "policies": {}}
+    print(f"{tasks[0]}: {len(episodes)} demonstration(s), {len(states)} chunk windows")
+    print("| policy | mean abs error per action dim | all values | first action |")
+    print("|---|---|---|---|")
+    for label, folder in policies.items():
+        error = open_loop_error(load_policy(folder), states, chunks, episodes[0].instruction, args.seed)
+        per_dim = error.mean(dim=(0, 1)).tolist()
+        report["policies"][label] = {"per_dim": per_dim, "all": error.mean().item(), "first": error[:, 0].mean().item()}
+        print(f"| {label} | {', '.join(f'{v:.3f}' for v in per_dim)} | {error.mean().item():.4f} |"
+              f" {error[:, 0].mean().item():.4f} |")
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
