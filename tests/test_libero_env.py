@@ -1,5 +1,6 @@
 """The LIBERO family: task names, resets and errors always; with the libero extra installed, one LIBERO-Long env's
-shapes, spec, chunked rewards, step limit and seeded resets (skipped cleanly without the extra)."""
+shapes, spec, chunked rewards, step limit and seeded resets, and both stages end to end on one task (skipped cleanly
+without the extra)."""
 
 import importlib.util
 import json
