@@ -12,15 +12,17 @@ Run:  python benchmarks/stage1_fit.py --demos runs/bench/libero-10-2/s0/demos --
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from midas.config import EnvConfig
 from midas.data.episodes import read_episodes
 from midas.data.replay import episode_to_chunks
 from midas.envs.registry import find_task
+from midas.errors import MidasError
+from midas.io import atomic_write_json
 from midas.policies.folders import default_generalist
 from midas.policies.loading import load_policy
 
@@ -40,6 +42,13 @@ def open_loop_error(policy, states: torch.Tensor, chunks: torch.Tensor, instruct
 
 
 def main() -> None:
+    try:
+        measure()
+    except MidasError as error:  # a bad folder or task: its one sentence, no traceback
+        raise SystemExit(f"stage1_fit: {error}") from None
+
+
+def measure() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--demos", required=True, help="a dataset folder (midas demos) of one task")
     parser.add_argument("--policy", action="append", default=[], help="a policy or run folder (repeatable)")
@@ -55,8 +64,8 @@ def main() -> None:
     family, _ = find_task(tasks[0])
     env_config = EnvConfig(family=family.name)
     windows = [episode_to_chunks(e, env_config, stride=1) for e in episodes]
-    states = torch.as_tensor(sum((list(w["state"]) for w in windows), []))
-    chunks = torch.as_tensor(sum((list(w["chunk"]) for w in windows), []))
+    states = torch.as_tensor(np.concatenate([w["state"] for w in windows]))
+    chunks = torch.as_tensor(np.concatenate([w["chunk"] for w in windows]))
     policies = {folder: folder for folder in args.policy}  # label -> folder
     if args.base:
         policies[f"shipped generalist ({family.name})"] = str(default_generalist(family.name))
@@ -69,12 +78,11 @@ def main() -> None:
     print("|---|---|---|---|")
     for label, folder in policies.items():
         error = open_loop_error(load_policy(folder), states, chunks, episodes[0].instruction, args.seed)
-        per_dim = error.mean(dim=(0, 1)).tolist()
-        report["policies"][label] = {"per_dim": per_dim, "all": error.mean().item(), "first": error[:, 0].mean().item()}
-        print(f"| {label} | {', '.join(f'{v:.3f}' for v in per_dim)} | {error.mean().item():.4f} |"
-              f" {error[:, 0].mean().item():.4f} |")
+        fit = {"per_dim": error.mean(dim=(0, 1)).tolist(), "all": error.mean().item(), "first": error[:, 0].mean().item()}
+        report["policies"][label] = fit
+        print(f"| {label} | {', '.join(f'{v:.3f}' for v in fit['per_dim'])} | {fit['all']:.4f} | {fit['first']:.4f} |")
     if args.json:
-        Path(args.json).write_text(json.dumps(report, indent=1) + "\n")
+        atomic_write_json(Path(args.json), report)
 
 
 if __name__ == "__main__":
