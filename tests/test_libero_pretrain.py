@@ -7,7 +7,7 @@ import pytest
 
 from midas.cli import main
 from midas.envs import registry
-from midas.envs.libero_tasks import LIBERO_10, LIBERO_OBJECT, LIBERO_SPATIAL, TASKS
+from midas.envs.libero_tasks import LIBERO_10, LIBERO_90_LONG_SCENES, LIBERO_OBJECT, LIBERO_SPATIAL, TASKS
 from midas.envs.tasks import SPLITS
 from midas.policies.generalist.pretrain import held_out_tasks
 from tests.test_libero_env import needs_libero
@@ -22,7 +22,8 @@ def test_libero_pretraining_splits_hold_out_libero_10():
     assert held_out_tasks("ML45-train", list(SPLITS["ML45-train"])) == list(SPLITS["ML45-test"])  # as before
     assert held_out_tasks("libero-object-0,libero-object-1", ["libero-object-0", "libero-object-1"]) == []
     assert registry.tasks_family(list(LIBERO_OBJECT)).name == "libero"
-    assert registry.get_family("libero").tasks == (*LIBERO_10, *LIBERO_OBJECT, *LIBERO_SPATIAL)
+    assert held_out_tasks("LIBERO-90-Long-scenes", list(LIBERO_90_LONG_SCENES)) == list(LIBERO_10)
+    assert registry.get_family("libero").tasks == (*LIBERO_10, *LIBERO_OBJECT, *LIBERO_SPATIAL, *LIBERO_90_LONG_SCENES)
 
 
 @pytest.mark.parametrize("argv", [["--tasks", "door-lock,libero-object-0"],

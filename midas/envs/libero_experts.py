@@ -1,5 +1,5 @@
-"""Scripted demonstrators for LIBERO-Long and the pretraining suites (LIBERO-Object, LIBERO-Spatial): controllers
-that read the simulator's privileged object poses.
+"""Scripted demonstrators for LIBERO-Long and the pretraining suites (LIBERO-Object, LIBERO-Spatial, and LIBERO-90's
+tasks in LIBERO-Long's scenes): controllers that read the simulator's privileged object poses.
 
 No demonstrations of LIBERO ship with the packages midas can install, so they are scripted. A task's script is a
 sequence of motion primitives (move the grip site, close or open the gripper, pick an object, carry it over a target,
@@ -475,11 +475,17 @@ def both_mokas(c: Controller) -> Iterator[np.ndarray]:
 
 
 def bowl_in_drawer(c: Controller) -> Iterator[np.ndarray]:
-    """The bowl into the open bottom drawer, then push the drawer's handle until the drawer counts as closed.
+    """The bowl into the open bottom drawer, then the drawer closed (LIBERO-Long's KITCHEN_SCENE4 task)."""
+    yield from bowl_into_bottom_drawer(c)
+    yield from close_bottom_drawer(c)
+
+
+def bowl_into_bottom_drawer(c: Controller) -> Iterator[np.ndarray]:
+    """The black bowl into the open bottom drawer of the white cabinet.
 
     The open drawer's free opening (between its front wall and the middle drawer's front) is barely wider than the
     bowl along y, so the fingers close across the rim along x, the drawer's width. Offsets are from the cabinet's
-    geometry (white_cabinet, measured in the drawer bodies' frames, which are not rotated in LIBERO-Long).
+    geometry (white_cabinet, measured in the drawer bodies' frames, which are not rotated in KITCHEN_SCENE4).
     """
     scene, bowl, region = c.scene, "akita_black_bowl_1", "white_cabinet_1_bottom_region"
     bottom = scene.model.body("white_cabinet_1_cabinet_bottom").id
@@ -492,17 +498,24 @@ def bowl_in_drawer(c: Controller) -> Iterator[np.ndarray]:
 
     yield from c.pick_and_place(bowl, place, lambda: scene.contains(region, bowl),
                                 at=lambda: rim_grasp(scene, bowl, along=0), depth=0.015, release_above=0.01)
-    # the front panel's outer face, 3 cm above the drawer body's origin, pushed with the fingers tilted 0.9 rad
-    # forward (upright, the hand meets the middle drawer's handle 5 mm before the drawer closes)
-    closed = scene.state_of(region)
+
+
+def close_bottom_drawer(c: Controller) -> Iterator[np.ndarray]:
+    """Push the white cabinet's open bottom drawer by its front panel until the drawer counts as closed: the outer
+    face, 3 cm above the drawer body's origin, with the fingers tilted 0.9 rad forward (upright, the hand meets the
+    middle drawer's handle 5 mm before the drawer closes)."""
+    scene = c.scene
+    bottom = scene.model.body("white_cabinet_1_cabinet_bottom").id
+    closed = scene.state_of("white_cabinet_1_bottom_region")
     panel = scene.data.xpos[bottom] + [0.0, -0.078 - 0.02, 0.03]
     yield from c.push(panel, [0, 1, 0], closed.is_close, tilt=0.9, limit=100)
 
 
-def book_in_caddy(c: Controller) -> Iterator[np.ndarray]:
-    """The standing book into the caddy's back compartment, a slot narrow along x: grasped across its thickness
-    (the book body's x axis), turned so that its thickness lies along x, lowered in from above the caddy."""
-    scene, book, region = c.scene, "black_book_1", "desk_caddy_1_back_contain_region"
+def book_in_caddy(c: Controller, compartment: str = "back") -> Iterator[np.ndarray]:
+    """The standing book into one of the caddy's compartments (LIBERO-Long's: the back one), slots narrow along x:
+    grasped across its thickness (the book body's x axis), turned so that its thickness lies along x, lowered in from
+    above the caddy."""
+    scene, book, region = c.scene, "black_book_1", f"desk_caddy_1_{compartment}_contain_region"
 
     def across_thickness():
         thickness = scene.rot(book)[:, 0]
@@ -559,7 +572,12 @@ def mug_in_microwave(c: Controller) -> Iterator[np.ndarray]:
         yield from c.insert(mug, body[:2] + MUG_INSIDE, floor=body[2] + MICROWAVE_FLOOR, via=(body[:2] + MUG_APPROACH,))
         if scene.contains(region, mug):
             break
-    door = scene.state_of("microwave_1")
+    yield from close_microwave(c)
+
+
+def close_microwave(c: Controller) -> Iterator[np.ndarray]:
+    """The open microwave's door swung shut by its outer face."""
+    door = c.scene.state_of("microwave_1")
     yield from c.close_door("microwave_1_microjoint", door.is_close, radius=0.18, z=1.09)
 
 
@@ -596,6 +614,40 @@ def bowl_onto_plate(c: Controller) -> Iterator[np.ndarray]:
                                 depth=0.015, clear=("wooden_cabinet_1",))
 
 
+# -- LIBERO-90's tasks in LIBERO-Long's scenes: single steps of LIBERO-Long's scripts ------------------------------
+def mug_onto_plate(c: Controller) -> Iterator[np.ndarray]:
+    """The first object of interest (a mug) onto the second (a plate), grasped by its rim."""
+    mug, plate = c.scene.E.obj_of_interest[:2]
+    yield from _mug_onto(c, mug, plate)
+
+
+def moka_onto_stove(c: Controller) -> Iterator[np.ndarray]:
+    yield from _onto_stove(c, (("moka_pot_1", (0.0, 0.0)),))
+
+
+def stove_on(c: Controller) -> Iterator[np.ndarray]:
+    yield from c.turn_knob("flat_stove_1_button", z=0.952)
+
+
+def stove_off(c: Controller) -> Iterator[np.ndarray]:
+    yield from c.turn_knob("flat_stove_1_button", z=0.952, angle=-1.0)
+
+
+def pudding_beside_plate(side: str) -> Callable[[Controller], Iterator[np.ndarray]]:
+    def script(c: Controller) -> Iterator[np.ndarray]:
+        yield from _onto_region(c, "chocolate_pudding_1", f"living_room_table_plate_{side}_region",
+                                away_from="plate_1")
+    script.__name__ = f"pudding_{side}_of_plate"
+    return script
+
+
+def book_in_compartment(compartment: str) -> Callable[[Controller], Iterator[np.ndarray]]:
+    def script(c: Controller) -> Iterator[np.ndarray]:
+        yield from book_in_caddy(c, compartment)
+    script.__name__ = f"book_in_{compartment}_compartment"
+    return script
+
+
 SCRIPTS: dict[str, Callable[[Controller], Iterator[np.ndarray]]] = {
     "libero-10-0": soup_and_sauce,
     "libero-10-1": cheese_and_butter,
@@ -609,6 +661,18 @@ SCRIPTS: dict[str, Callable[[Controller], Iterator[np.ndarray]]] = {
     "libero-10-9": mug_in_microwave,
     **{f"libero-object-{i}": object_into_basket for i in range(10)},
     **{f"libero-spatial-{i}": bowl_onto_plate for i in range(10)},
+    "libero-90-19": moka_onto_stove,
+    "libero-90-20": stove_on,
+    "libero-90-22": close_bottom_drawer,
+    "libero-90-24": bowl_into_bottom_drawer,
+    "libero-90-33": close_microwave,
+    "libero-90-38": moka_onto_stove,  # moka_pot_1 is the right one
+    "libero-90-39": stove_off,
+    **{f"libero-90-{i}": object_into_basket for i in range(46, 55)},
+    **{f"libero-90-{i}": mug_onto_plate for i in (65, 66, 67, 68, 71, 72)},
+    "libero-90-69": pudding_beside_plate("left"),
+    "libero-90-70": pudding_beside_plate("right"),
+    **{f"libero-90-{i}": book_in_compartment(side) for i, side in zip((73, 74, 75), ("front", "left", "right"))},
 }
 """midas task name -> its script."""
 

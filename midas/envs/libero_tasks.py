@@ -1,11 +1,13 @@
 """The LIBERO tasks midas runs and their reset distributions; importable without the libero extra.
 
-Three of LIBERO's suites: LIBERO-Long (``libero_10``, the paper's benchmark) and LIBERO-Object and LIBERO-Spatial
+Four of LIBERO's suites: LIBERO-Long (``libero_10``, the paper's benchmark), LIBERO-Object and LIBERO-Spatial
 (``libero_object``, ``libero_spatial``: pick-and-place tasks a LIBERO generalist can be pretrained on, never on
-LIBERO-Long's). midas names a task ``libero-10-<i>``, ``libero-object-<i>`` or ``libero-spatial-<i>``, with ``i``
-LIBERO's task id in the suite's default order (0-9); LIBERO's own name (the BDDL file's stem) is accepted too. The
-instruction is the BDDL file's ``:language`` as LIBERO reads it (lower case; tests/test_libero_env.py checks this
-table against the environment's).
+LIBERO-Long's), and the 25 tasks of LIBERO-90 (``libero_90``) set in LIBERO-Long's scenes that midas has scripts for
+(split ``LIBERO-90-Long-scenes``: single steps of LIBERO-Long's tasks, such as one object into the basket or the
+stove turned on). midas names a task ``libero-10-<i>``, ``libero-object-<i>``, ``libero-spatial-<i>`` or
+``libero-90-<i>``, with ``i`` LIBERO's task id in the suite's default order (0-9; 0-89 for LIBERO-90); LIBERO's own
+name (the BDDL file's stem) is accepted too. The instruction is the BDDL file's ``:language`` as LIBERO reads it
+(lower case; tests/test_libero_env.py checks this table against the environment's).
 
 A LIBERO episode starts from one of the task's 50 canonical initial states (LIBERO's ``.pruned_init`` files, the
 states its benchmark evaluates on). Reset specs: ``full`` (the default: an init state drawn by the env's seed),
@@ -15,6 +17,7 @@ states its benchmark evaluates on). Reset specs: ``full`` (the default: an init 
 from __future__ import annotations
 
 import difflib
+import re
 from dataclasses import dataclass
 from typing import Any
 
@@ -66,9 +69,35 @@ _LIBERO_SPATIAL = tuple(
         ("on_the_stove", "on the stove"),
         ("next_to_the_plate", "next to the plate"),
         ("on_the_wooden_cabinet", "on the wooden cabinet")))
-# midas's suite key -> LIBERO's suite folder and its tasks in LIBERO's order (task order index 0)
-_SUITES = {"10": ("libero_10", _LIBERO_10), "object": ("libero_object", _LIBERO_OBJECT),
-           "spatial": ("libero_spatial", _LIBERO_SPATIAL)}
+# LIBERO-90: the tasks set in LIBERO-Long's nine scenes that midas has scripts for (a pretraining split for a
+# generalist whose prior covers LIBERO-Long's scenes and sub-skills; LIBERO-90 never contains a LIBERO-10 task).
+# LIBERO's task id in libero_90 (task order index 0) -> its name (its language is the name's words after the scene).
+_LIBERO_90_IDS = {
+    19: "KITCHEN_SCENE3_put_the_moka_pot_on_the_stove", 20: "KITCHEN_SCENE3_turn_on_the_stove",
+    22: "KITCHEN_SCENE4_close_the_bottom_drawer_of_the_cabinet",
+    24: "KITCHEN_SCENE4_put_the_black_bowl_in_the_bottom_drawer_of_the_cabinet",
+    33: "KITCHEN_SCENE6_close_the_microwave", 38: "KITCHEN_SCENE8_put_the_right_moka_pot_on_the_stove",
+    39: "KITCHEN_SCENE8_turn_off_the_stove",
+    **{46 + i: f"LIVING_ROOM_SCENE1_pick_up_the_{thing}_and_put_it_in_the_basket"
+       for i, thing in enumerate(("alphabet_soup", "cream_cheese_box", "ketchup", "tomato_sauce"))},
+    **{50 + i: f"LIVING_ROOM_SCENE2_pick_up_the_{thing}_and_put_it_in_the_basket"
+       for i, thing in enumerate(("alphabet_soup", "butter", "milk", "orange_juice", "tomato_sauce"))},
+    **{65 + i: f"LIVING_ROOM_SCENE5_put_the_{what}" for i, what in enumerate((
+        "red_mug_on_the_left_plate", "red_mug_on_the_right_plate", "white_mug_on_the_left_plate",
+        "yellow_and_white_mug_on_the_right_plate"))},
+    **{69 + i: f"LIVING_ROOM_SCENE6_put_the_{what}" for i, what in enumerate((
+        "chocolate_pudding_to_the_left_of_the_plate", "chocolate_pudding_to_the_right_of_the_plate",
+        "red_mug_on_the_plate", "white_mug_on_the_plate"))},
+    **{73 + i: f"STUDY_SCENE1_pick_up_the_book_and_place_it_in_the_{side}_compartment_of_the_caddy"
+       for i, side in enumerate(("front", "left", "right"))},
+}
+_LIBERO_90 = tuple((i, name, re.sub(r"^[A-Z_]+SCENE\d+_", "", name).replace("_", " "))
+                   for i, name in sorted(_LIBERO_90_IDS.items()))
+# midas's suite key -> LIBERO's suite folder and its tasks: (LIBERO's task id, LIBERO's name, the instruction)
+_SUITES = {"10": ("libero_10", tuple((i, *task) for i, task in enumerate(_LIBERO_10))),
+           "object": ("libero_object", tuple((i, *task) for i, task in enumerate(_LIBERO_OBJECT))),
+           "spatial": ("libero_spatial", tuple((i, *task) for i, task in enumerate(_LIBERO_SPATIAL))),
+           "90": ("libero_90", _LIBERO_90)}
 
 
 @dataclass(frozen=True)
@@ -96,16 +125,17 @@ class LiberoTask:
 
 TASKS: dict[str, LiberoTask] = {
     f"libero-{key}-{i}": LiberoTask(f"libero-{key}-{i}", language, libero_name, suite, i)
-    for key, (suite, tasks) in _SUITES.items() for i, (libero_name, language) in enumerate(tasks)
+    for key, (suite, tasks) in _SUITES.items() for i, libero_name, language in tasks
 }
 LIBERO_10 = tuple(name for name in TASKS if name.startswith("libero-10-"))
 LIBERO_OBJECT = tuple(name for name in TASKS if name.startswith("libero-object-"))
 LIBERO_SPATIAL = tuple(name for name in TASKS if name.startswith("libero-spatial-"))
+LIBERO_90_LONG_SCENES = tuple(name for name in TASKS if name.startswith("libero-90-"))
 SPLITS: dict[str, tuple[str, ...]] = {"LIBERO-10": LIBERO_10, "LIBERO-Object": LIBERO_OBJECT,
-                                      "LIBERO-Spatial": LIBERO_SPATIAL}
+                                      "LIBERO-Spatial": LIBERO_SPATIAL, "LIBERO-90-Long-scenes": LIBERO_90_LONG_SCENES}
 """LIBERO's suites as midas names them (``--tasks LIBERO-10``)."""
 TASK_WORDS = ("a LIBERO task (libero-10-0 to libero-10-9 for LIBERO-Long, libero-object-0 to -9, libero-spatial-0 to"
-              " -9, or a task's LIBERO name)")
+              " -9, the scripted libero-90-<i> of split LIBERO-90-Long-scenes, or a task's LIBERO name)")
 _BY_LIBERO_NAME = {task.libero_name.lower(): task for task in TASKS.values()}
 
 
@@ -118,8 +148,8 @@ def get_task(name: str) -> LiberoTask:
     close = difflib.get_close_matches(key, list(TASKS) + [t.libero_name for t in TASKS.values()], n=2, cutoff=0.6)
     hint = f" (did you mean {' or '.join(repr(c) for c in close)}?)" if close else ""
     raise MidasError(f"Unknown LIBERO task {name!r}: expected libero-10-0 to libero-10-9 (LIBERO-Long),"
-                     f" libero-object-0 to -9, libero-spatial-0 to -9 (LIBERO's task order) or a task's LIBERO"
-                     f" name{hint}.")
+                     f" libero-object-0 to -9, libero-spatial-0 to -9, the scripted LIBERO-90 tasks"
+                     f" ({', '.join(LIBERO_90_LONG_SCENES)}; LIBERO's task order) or a task's LIBERO name{hint}.")
 
 
 @dataclass(frozen=True)

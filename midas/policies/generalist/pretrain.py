@@ -40,7 +40,7 @@ from midas.io import atomic_write_json, atomic_write_text
 from midas.policies.generalist.model import GeneralistConfig, GeneralistPolicy
 
 HELD_OUT = {"ML45-train": "ML45-test", "ML10-train": "ML10-test", "LIBERO-Object": "LIBERO-10",
-            "LIBERO-Spatial": "LIBERO-10"}
+            "LIBERO-Spatial": "LIBERO-10", "LIBERO-90-Long-scenes": "LIBERO-10"}
 """A pretraining split -> the split it holds out, evaluated zero-shot (LIBERO-Long is never pretrained on)."""
 PRETRAIN_RESET = "full"  # every family's widest reset: Meta-World's full randomization, LIBERO's 50 init states
 
