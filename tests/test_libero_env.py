@@ -44,13 +44,13 @@ def test_the_pretraining_suites_are_named_like_libero_10():
     assert LIBERO_OBJECT == tuple(f"libero-object-{i}" for i in range(10)) and len(LIBERO_SPATIAL) == 10
     assert get_task("libero-object-7").instruction == "pick the milk and place it in the basket"
     assert get_task("pick_up_the_black_bowl_on_the_stove_and_place_it_on_the_plate").name == "libero-spatial-7"
-    assert len({task.libero_name for task in TASKS.values()}) == 57  # LIBERO's names tell the suites' tasks apart
+    assert len({task.libero_name for task in TASKS.values()}) == 55  # LIBERO's names tell the suites' tasks apart
 
 
 def test_libero_90_tasks_keep_liberos_ids_and_words():
     from midas.envs.libero_tasks import LIBERO_90_LONG_SCENES, SPLITS, TASKS
 
-    assert SPLITS["LIBERO-90-Long-scenes"] == LIBERO_90_LONG_SCENES and len(LIBERO_90_LONG_SCENES) == 27
+    assert SPLITS["LIBERO-90-Long-scenes"] == LIBERO_90_LONG_SCENES and len(LIBERO_90_LONG_SCENES) == 25
     task = get_task("libero-90-39")
     assert (task.suite, task.index, task.instruction) == ("libero_90", 39, "turn off the stove")
     assert task.bddl_file == "libero_90/KITCHEN_SCENE8_turn_off_the_stove.bddl"
@@ -199,7 +199,7 @@ def test_every_libero_task_has_a_script_and_others_are_refused():
     from midas.envs.libero_experts import SCRIPTS, LiberoScriptedExpert
     from midas.envs.libero_tasks import TASKS
 
-    assert set(SCRIPTS) == set(TASKS) and len(TASKS) == 57
+    assert set(SCRIPTS) == set(TASKS) and len(TASKS) == 55
     with pytest.raises(MidasError) as error:
         LiberoScriptedExpert(SimpleNamespace(task=SimpleNamespace(name="libero-90-0"), instruction="open the drawer"))
     assert one_sentence(str(error.value)) and "No scripted demonstrator for libero-90-0" in str(error.value)

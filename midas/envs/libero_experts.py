@@ -672,7 +672,7 @@ SCRIPTS: dict[str, Callable[[Controller], Iterator[np.ndarray]]] = {
     **{f"libero-90-{i}": mug_onto_plate for i in (65, 66, 67, 68, 71, 72)},
     "libero-90-69": pudding_beside_plate("left"),
     "libero-90-70": pudding_beside_plate("right"),
-    **{f"libero-90-{i}": book_in_compartment(side) for i, side in zip((73, 74, 75), ("front", "left", "right"))},
+    "libero-90-74": book_in_compartment("left"),
 }
 """midas task name -> its script."""
 

@@ -88,9 +88,8 @@ _LIBERO_90_IDS = {
     **{69 + i: f"LIVING_ROOM_SCENE6_put_the_{what}" for i, what in enumerate((
         "chocolate_pudding_to_the_left_of_the_plate", "chocolate_pudding_to_the_right_of_the_plate",
         "red_mug_on_the_plate", "white_mug_on_the_plate"))},
-    **{73 + i: f"STUDY_SCENE1_pick_up_the_book_and_place_it_in_the_{side}_compartment_of_the_caddy"
-       for i, side in enumerate(("front", "left", "right"))},
-}
+    74: "STUDY_SCENE1_pick_up_the_book_and_place_it_in_the_left_compartment_of_the_caddy",
+}  # not yet: the book into the front (73) or right (75) compartment (LIBERO-Long's book script failed 5 of 6 there)
 _LIBERO_90 = tuple((i, name, re.sub(r"^[A-Z_]+SCENE\d+_", "", name).replace("_", " "))
                    for i, name in sorted(_LIBERO_90_IDS.items()))
 # midas's suite key -> LIBERO's suite folder and its tasks: (LIBERO's task id, LIBERO's name, the instruction)
