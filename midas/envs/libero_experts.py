@@ -593,7 +593,8 @@ def two_mugs(c: Controller) -> Iterator[np.ndarray]:
 
 # -- the pretraining suites: one script each, the task's object read from the BDDL's objects of interest ------------
 def object_into_basket(c: Controller) -> Iterator[np.ndarray]:
-    """LIBERO-Object: the first object of interest (a box, can or bottle on the floor) into the basket."""
+    """The first object of interest (a box, can or bottle) into the basket: LIBERO-Object's floor scene, and the
+    tables of LIBERO-90's LIVING_ROOM_SCENE1 and 2 (LIBERO-Long's basket scenes)."""
     scene = c.scene
     obj = scene.E.obj_of_interest[0]
     yield from c.pick_and_place(obj, lambda: (scene.pos(BASKET)[:2], scene.box("basket_1")[1][2]),
