@@ -125,6 +125,15 @@ def cmd_inspect(args: InspectArgs) -> int:
 
 
 # -- midas pretrain -----------------------------------------------------------------------------------------------------
+def with_steps(train, steps: int | None, batch_size: int | None = None):
+    """A training config with ``steps`` (and ``batch_size``) where given; the preset's cosine ends at its last step,
+    and so does a shorter or longer run's (its warmup kept)."""
+    train = _override(train, steps=steps, batch_size=batch_size)
+    if steps is not None:
+        train = _override(train, decay_steps=max(1, steps - train.warmup_steps))
+    return train
+
+
 def _override(config, **values):
     import dataclasses
 
@@ -142,7 +151,7 @@ def cmd_pretrain(args: PretrainArgs) -> int:
     tasks = resolve_tasks(split)
     zero_shot = resolve_tasks(args.zero_shot_tasks) if args.zero_shot_tasks else held_out_tasks(split, tasks)
     tasks_family(tasks + zero_shot)  # one family's tasks, refused before anything is written
-    train = _override(preset.train, steps=args.steps, batch_size=args.batch_size)
+    train = with_steps(preset.train, args.steps, args.batch_size)
     config = _override(preset, tasks=split, demos_per_task=args.demos_per_task, eval_episodes=args.eval_episodes,
                        expert_noise_std=args.expert_noise_std, train=train)
     if config.demos_per_task <= 0 or config.eval_episodes <= 0:

@@ -136,7 +136,7 @@ class PretrainArgs(TensorBoard, Quiet, Seed, Preset, Command):
     """held-out tasks evaluated zero-shot (default: the split's held-out one, ML45-test for ML45-train, LIBERO-10
     for LIBERO-Object and LIBERO-Spatial)"""
     steps: int | None = None
-    """training steps (default: preset's)"""
+    """training steps (default: preset's); the learning rate's cosine decay then ends at the last step"""
     batch_size: int | None = None
     """batch size (default: preset's)"""
     eval_episodes: int | None = None

@@ -371,3 +371,14 @@ def test_bad_override_is_one_sentence(tmp_path, capsys):
                  "--set", "stage2.no_such_field=1"]) == 2
     assert "no field 'no_such_field'" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_pretrain_steps_move_the_end_of_the_cosine():
+    from midas.cli import with_steps
+    from midas.config import get_preset
+
+    train = get_preset("cpu").pretrain.train
+    assert train.decay_steps == train.steps - train.warmup_steps  # the preset's cosine ends at its last step
+    shorter = with_steps(train, 6000, 128)
+    assert (shorter.steps, shorter.batch_size, shorter.decay_steps) == (6000, 128, 6000 - train.warmup_steps)
+    assert with_steps(train, None) == train
