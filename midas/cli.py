@@ -161,7 +161,7 @@ def cmd_pretrain(args: PretrainArgs) -> int:
     command = "midas " + " ".join(sys.argv[1:]) if args.command_line is None else args.command_line
     with run_lock(Path(args.out), "pretrain"):
         report = pretrain(args.out, tasks, config, seed=args.seed, zero_shot_tasks=zero_shot,
-                          command=command, quiet=args.quiet, tensorboard=args.tensorboard)
+                          command=command, quiet=args.quiet, tensorboard=args.tensorboard, provenance=args.provenance)
     print(Path(args.out, "report.md").read_text())
     print(f"policy: {Path(args.out, 'policy')}  ({report['checkpoint_bytes'] / 1e6:.1f} MB)")
     return 0

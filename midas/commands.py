@@ -121,7 +121,7 @@ class InspectArgs(Command):
 
 
 @dataclass(kw_only=True)
-class PretrainArgs(TensorBoard, Quiet, Seed, Preset, Command):
+class PretrainArgs(RecordsProvenance, TensorBoard, Quiet, Seed, Preset, Command):
     """pretrain the embedded generalist on scripted demos of many tasks of one env family (resumable)"""
 
     name: ClassVar[str] = "pretrain"

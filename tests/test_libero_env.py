@@ -134,6 +134,12 @@ def test_shapes_spec_layout_and_instruction(env):
 
 
 @needs_libero
+def test_goal_terms_name_the_bddl_conjuncts(env):
+    env.reset(seed=0)
+    assert env.goal_terms() == {"turnon(flat_stove_1)": False, "on(moka_pot_1, flat_stove_1_cook_region)": False}
+
+
+@needs_libero
 def test_chunk_rewards_and_step_limit(env):
     env.reset(seed=1)
     chunk = np.zeros(env.spec.chunk_shape)
@@ -183,6 +189,7 @@ def test_a_scripted_demonstration_in_the_episode_format(tmp_path):
 
     env = get_family("libero").make("libero-10-5", "fixed:0", EnvConfig(family="libero"), seed=0)
     result = collect_demonstrations(env, 1, seed=0, max_attempts=2)
+    assert env.goal_terms() == {"in(black_book_1, desk_caddy_1_back_contain_region)": True}  # where it succeeded
     env.close()
     (episode,) = result.episodes
     assert episode.success and episode.task == "libero-10-5" and episode.successes[-1]

@@ -5,6 +5,7 @@ import contextlib
 import dataclasses
 import json
 import os
+import shlex
 import shutil
 import signal
 import subprocess
@@ -297,6 +298,9 @@ def _pretrain_stop_and_resume(where, full, tmp_path, capsys, monkeypatch) -> Non
     assert rows(out / "train", drop=("seconds",)) == rows(full / "train", drop=("seconds",))
     evals = [json.loads((run / "eval/door-unlock.json").read_text()) for run in (out, full)]
     assert (evals[0]["successes"], evals[0]["lengths"]) == (evals[1]["successes"], evals[1]["lengths"])
+    run = json.loads((out / "run.json").read_text())  # the first invocation's commit and machine, then the resume's
+    assert run["provenance"]["command"] == shlex.join(["midas", *argv]) and "git_commit" in run["provenance"]
+    assert len(run["resumed"]) == 1 and run["resumed"][0]["started"] >= run["provenance"]["started"]
 
 
 def test_a_real_sigterm_stops_midas_rl_within_seconds(door_unlock_demos, tiny_base, tmp_path):

@@ -253,6 +253,13 @@ class ChunkedLiberoEnv:
         self._done = terminated or truncated
         return self._obs(info["step_states"][-1]), reward, terminated, truncated, info
 
+    def goal_terms(self) -> dict[str, bool]:
+        """Each conjunct of the task's BDDL goal, named like ``in(butter_1, basket_1_contain_region)``, and whether it
+        holds in the current simulator state; the task succeeds when all of them hold (``check_success``)."""
+        problem = self.raw.env
+        return {f"{term[0]}({', '.join(term[1:])})": bool(problem._eval_predicate(term))
+                for term in problem.parsed_problem["goal_state"]}
+
     def close(self) -> None:
         self.raw.close()
 

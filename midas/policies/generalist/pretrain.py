@@ -84,9 +84,13 @@ def collect_task_demos(out: Path, task: str, num: int, seed: int, env_config: En
 
 def pretrain(out: str | Path, tasks: list[str], config: PretrainConfig, model_config: GeneralistConfig | None = None,
              seed: int = 0, zero_shot_tasks: list[str] | None = None, env_config: EnvConfig | None = None,
-             command: str = "", quiet: bool = False, tensorboard: bool = False) -> dict[str, Any]:
+             command: str = "", quiet: bool = False, tensorboard: bool = False,
+             provenance: dict[str, Any] | None = None) -> dict[str, Any]:
     """Pretrain a generalist on ``tasks`` (all of one family) into ``out``; ``model_config`` defaults to the one
-    ``GeneralistConfig.for_env`` builds for the family, ``env_config`` to the family's with the model's chunk length."""
+    ``GeneralistConfig.for_env`` builds for the family, ``env_config`` to the family's with the model's chunk length.
+
+    ``provenance`` (midas.provenance.capture: commit, machine, start) goes into run.json; a resumed run keeps the
+    first invocation's there and lists the later ones under ``resumed``."""
     family = tasks_family(tasks + list(zero_shot_tasks or []))
     if env_config is None:
         env_config = EnvConfig(**({"chunk_size": model_config.chunk_size} if model_config else {}))
@@ -100,9 +104,14 @@ def pretrain(out: str | Path, tasks: list[str], config: PretrainConfig, model_co
                          f" and chunks of {spec.chunk_size} x {spec.action_dim} for the {family.name} family's tasks.")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(out / "run.json", {"command": command, "family": family.name, "tasks": tasks, "seed": seed,
-                                         "pretrain": dataclasses.asdict(config),
-                                         "model": dataclasses.asdict(model_config)})
+    record = {"command": command, "family": family.name, "tasks": tasks, "seed": seed,
+              "pretrain": dataclasses.asdict(config), "model": dataclasses.asdict(model_config),
+              "provenance": provenance, "resumed": []}
+    if (out / "run.json").exists():  # a resume: the first invocation's provenance stays
+        earlier = json.loads((out / "run.json").read_text())
+        if earlier.get("provenance") is not None:
+            record |= {"provenance": earlier["provenance"], "resumed": [*earlier.get("resumed", []), provenance]}
+    atomic_write_json(out / "run.json", record)
     torch.manual_seed(seed)
 
     # 1. Demonstrations.
