@@ -1,10 +1,11 @@
 """Where do policies fail on a LIBERO task? How often, and how soon, each conjunct of its goal holds in closed loop.
 
 A LIBERO-10 goal is a conjunction of BDDL terms (two objects in the basket; the stove on and the moka pot on it). This
-runs `midas eval`'s episodes (the same reset seeds and flow noise, so its task successes are `midas eval`'s) one
-environment at a time and records, at every chunk boundary, which terms hold, and for each object a term moves whether
-it was ever lifted 3 cm above where it started (the grasp worked). A policy that fails with its first term reached
-fails late; one that never lifts the first object fails at the first grasp.
+runs `midas eval`'s episodes (the same reset seeds and flow noise) one environment at a time, so a chunk is sampled at
+batch 1 where `midas eval` batches ten episodes: float rounding differs, and single episodes can end differently
+(the success rate is the same distribution's). It records, at every chunk boundary, which terms hold, and for each
+object a term moves whether it was ever lifted 3 cm above where it started (the grasp worked). A policy that fails
+with its first term reached fails late; one that never lifts the first object fails at the first grasp.
 
 Run:  python benchmarks/libero_subgoals.py --task libero-10-1 --policy runs/bench/libero-10-1/s0/stage1
           [--policy OTHER ...] [--base] [--episodes 50] [--seed 1000] [--json out.json] [--table out.md]
