@@ -29,6 +29,7 @@ from midas.errors import MidasError
 from midas.io import atomic_write_json, atomic_write_text
 from midas.policies.folders import default_generalist
 from midas.policies.loading import load_policy
+from midas.provenance import capture, finish
 
 LIFT_M = 0.03  # an object counts as grasped once its body rose this far above its settled start
 
@@ -131,6 +132,8 @@ def measure() -> None:
     report = {"task": spec.name, "instruction": env.instruction, "seed": args.seed, "lift_m": LIFT_M,
               "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]), "term_names": list(env.goal_terms()),
               "object_names": list(slot_of), "policies": {}, "episodes": {}}
+    # commit, dirty flag, machine and load, as midas commands record them; the command without this checkout's path
+    provenance = capture() | {"command": report["command"]}
     started = time.time()
     for label, policy in loaded.items():
         records = []
@@ -142,6 +145,7 @@ def measure() -> None:
         print(f"{label}: success {report['policies'][label]['success']:.0%}", flush=True)
     env.close()
     report["seconds"] = round(time.time() - started, 1)
+    report["provenance"] = finish(provenance)
     text = table(spec.name, env.instruction, report, args.episodes)
     print(text)
     if args.json:
