@@ -41,6 +41,19 @@ def test_round_trip_keeps_every_field(tmp_path):
     assert rewards[22] == 0.0 and rewards[:22] == [-1.0] * 22
 
 
+@pytest.mark.parametrize("task, robot, fps, env", [("door-lock", "sawyer", 80, "metaworld-v3"),
+                                                   ("libero-10-2", "panda", 20, "libero"),
+                                                   ("not-a-task", "sawyer", 80, "metaworld-v3")])
+def test_info_names_the_tasks_family(tmp_path, task, robot, fps, env):
+    episode = make_episode(21)
+    episode.task = task
+    write_episodes(tmp_path / "ds", [episode])
+    info = json.loads((tmp_path / "ds/meta/info.json").read_text())
+    assert (info["robot_type"], info["fps"], info["midas"]["env"]) == (robot, fps, env)
+    timestamps = pq.read_table(tmp_path / "ds" / DATA_FILE).column("timestamp").to_pylist()
+    assert timestamps[:2] == pytest.approx([0.0, 1.0 / fps]) and timestamps[-1] == pytest.approx(20 / fps)
+
+
 def test_existing_output_is_kept_unless_overwrite(tmp_path):
     write_episodes(tmp_path / "ds", [make_episode(5)])
     with pytest.raises(MidasError, match="already exists"):

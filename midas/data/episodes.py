@@ -34,7 +34,7 @@ from midas.io import atomic_directory, atomic_write_json
 
 CODEBASE_VERSION = "v3.0"
 FORMAT_VERSION = 1  # midas's own fields (the midas block, the midas/* columns); unchanged since the first writer
-FPS = 80  # Meta-World steps at 80 Hz (frame_skip 5 x 2.5 ms).
+FPS = 80  # Meta-World steps at 80 Hz (frame_skip 5 x 2.5 ms): the fps of a dataset of no known family.
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"  # info.json's data_path, as LeRobot's
 DATA_FILE = DATA_PATH.format(chunk_index=0, file_index=0)  # midas writes every frame into this one file
 EPISODES_DIR = "meta/episodes"
@@ -96,7 +96,7 @@ def validate_episode(episode: Episode, where: str = "episode") -> None:
 
 
 # -- writing ------------------------------------------------------------------------------------------------------------
-def _frame_features(episodes: list[Episode], task_index: dict[str, int]) -> dict[str, np.ndarray]:
+def _frame_features(episodes: list[Episode], task_index: dict[str, int], fps: int = FPS) -> dict[str, np.ndarray]:
     """Every data column of the episodes' frames, each as [N, D] (D = 1 for a scalar), in info.json's order."""
     lengths = np.array([ep.length for ep in episodes])
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
@@ -111,7 +111,7 @@ def _frame_features(episodes: list[Episode], task_index: dict[str, int]) -> dict
         "next.reward": column(np.where(successes, 0.0, -1.0).astype(np.float32)),
         "next.success": column(successes),
         "next.done": column(done),
-        "timestamp": column((frame_index / FPS).astype(np.float32)),
+        "timestamp": column((frame_index / fps).astype(np.float32)),
         "frame_index": column(frame_index),
         "episode_index": column(np.repeat(np.arange(len(episodes), dtype=np.int64), lengths)),
         "index": column(np.arange(len(successes), dtype=np.int64)),
@@ -171,7 +171,11 @@ def _tasks_table(instructions: list[str]) -> pa.Table:
 
 
 def write_episodes(path: str | Path, episodes: list[Episode], overwrite: bool = False, extra_info: dict | None = None) -> Path:
-    """Write ``episodes`` as one dataset folder, atomically (nothing appears at ``path`` unless all of it is written)."""
+    """Write ``episodes`` as one dataset folder, atomically (nothing appears at ``path`` unless all of it is written).
+
+    info.json's ``robot_type``, ``fps`` and midas ``env`` are those of the environment family the episodes' tasks
+    belong to (Meta-World: sawyer at 80 Hz; LIBERO: panda at 20 Hz); episodes of tasks no family has get the
+    Meta-World labels, as every dataset did before the families had their own."""
     if not episodes:
         raise MidasError("No episodes to write: expected at least one.")
     state_dim, action_dim = episodes[0].states.shape[1], episodes[0].actions.shape[1]
@@ -182,7 +186,8 @@ def write_episodes(path: str | Path, episodes: list[Episode], overwrite: bool = 
                              f" expected {state_dim}/{action_dim} like episode 0.")
     instructions = list(dict.fromkeys(ep.instruction for ep in episodes))  # task_index in order of first appearance
     task_index = {text: i for i, text in enumerate(instructions)}
-    features = _frame_features(episodes, task_index)
+    robot_type, fps, env_label = _family_labels([ep.task for ep in episodes])
+    features = _frame_features(episodes, task_index, fps)
 
     lengths = np.array([ep.length for ep in episodes])
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
@@ -214,20 +219,20 @@ def write_episodes(path: str | Path, episodes: list[Episode], overwrite: bool = 
     }
     info = {
         "codebase_version": CODEBASE_VERSION,
-        "robot_type": "sawyer",
+        "robot_type": robot_type,
         "total_episodes": len(episodes),
         "total_frames": int(lengths.sum()),
         "total_tasks": len(instructions),
         "chunks_size": CHUNKS_SIZE,
         "data_files_size_in_mb": DATA_FILES_SIZE_IN_MB,
         "video_files_size_in_mb": VIDEO_FILES_SIZE_IN_MB,
-        "fps": FPS,
+        "fps": fps,
         "splits": {"train": f"0:{len(episodes)}"},
         "data_path": DATA_PATH,
         "video_path": None,
         "features": {name: {"dtype": values.dtype.name, "shape": [values.shape[1]], "names": None}
                      for name, values in features.items()},
-        "midas": {"format_version": FORMAT_VERSION, "env": "metaworld-v3", **(extra_info or {})},
+        "midas": {"format_version": FORMAT_VERSION, "env": env_label, **(extra_info or {})},
     }
     if action_dim == len(ACTION_NAMES):
         info["features"]["action"]["names"] = ACTION_NAMES
@@ -241,6 +246,17 @@ def write_episodes(path: str | Path, episodes: list[Episode], overwrite: bool = 
         atomic_write_json(tmp / "meta" / "info.json", info)
         atomic_write_json(tmp / "meta" / "stats.json", stats)
     return Path(path)
+
+
+def _family_labels(tasks: list[str]) -> tuple[str | None, int, str]:
+    """(robot_type, fps, env label) of the one family ``tasks`` belong to; Meta-World's where none is found."""
+    from midas.envs.registry import tasks_family  # here: the environments import this module
+
+    try:
+        family = tasks_family(list(dict.fromkeys(tasks)))
+    except MidasError:
+        return "sawyer", FPS, "metaworld-v3"
+    return family.robot_type, family.fps or FPS, family.dataset_env or family.name
 
 
 # -- reading ------------------------------------------------------------------------------------------------------------

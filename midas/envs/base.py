@@ -138,6 +138,12 @@ class EnvFamily:
     missing: Callable[[], str] = lambda: ""
     """What is missing here to build its environments, in words, found without importing the simulator (``midas
     envs`` says it); empty when it is installed."""
+    robot_type: str | None = None
+    """The robot, as a dataset's ``meta/info.json`` names it (``sawyer``, ``panda``)."""
+    fps: int = 0
+    """Primitive control steps per second, a dataset's ``fps``."""
+    dataset_env: str = ""
+    """The ``env`` label of a dataset's midas block (``metaworld-v3``); default ``name``."""
 
     @property
     def tasks(self) -> tuple[str, ...]:

@@ -270,7 +270,8 @@ def libero_spec(config: EnvConfig) -> EnvSpec:
 
 
 LIBERO = EnvFamily("libero", make=ChunkedLiberoEnv, spec=libero_spec, get_task=get_task, parse_reset=parse_reset,
-                   splits=SPLITS, task_words=TASK_WORDS, title="LIBERO", extra="libero", missing=missing)
+                   splits=SPLITS, task_words=TASK_WORDS, title="LIBERO", extra="libero", missing=missing,
+                   robot_type="panda", fps=20, dataset_env="libero")  # 20 Hz control
 """LIBERO (LIBERO-Long, LIBERO-Object, LIBERO-Spatial) as an environment family (``midas.envs.registry``; a LIBERO
 task's name picks it)."""
 

@@ -245,5 +245,6 @@ def metaworld_spec(config: EnvConfig) -> EnvSpec:
 METAWORLD = EnvFamily("metaworld", make=ChunkedMetaWorldEnv, spec=metaworld_spec, get_task=get_task,
                       parse_reset=parse_reset, splits=SPLITS,
                       task_words="a Meta-World v3 task (door-lock, ...: `midas envs` lists the 50)",
-                      demo_reset="near:0.02", title="Meta-World")
+                      demo_reset="near:0.02", title="Meta-World",
+                      robot_type="sawyer", fps=80, dataset_env="metaworld-v3")  # 80 Hz: frame_skip 5 x 2.5 ms
 """Meta-World v3 as the first environment family (``midas.envs.registry``)."""
