@@ -65,6 +65,42 @@ def test_libero_90_tasks_keep_liberos_ids_and_words():
         get_task("libero-90-0")
 
 
+class RestingScene:
+    """A grip site that follows each action's position command, 5 cm a step at most, and rests on a floor."""
+
+    def __init__(self, floor: float):
+        self.floor, self.position = floor, np.array([0.0, 0.0, 1.2])
+
+    def grip_pos(self):
+        return self.position.copy()
+
+    def grip_rot(self):
+        from midas.envs.libero_experts import R_TOP_DOWN
+        return R_TOP_DOWN
+
+    def step(self, action):
+        self.position = self.position + 0.05 * np.asarray(action[:3])
+        self.position[2] = max(self.position[2], self.floor)
+
+
+def steps_of_move(stall: int, floor: float) -> int:
+    from midas.envs.libero_experts import Controller
+    scene = RestingScene(floor)
+    steps = 0
+    for action in Controller(scene).move([0.0, 0.0, 1.0], tol=0.006, limit=100, stall=stall):
+        scene.step(action)
+        steps += 1
+    return steps
+
+
+def test_a_descent_with_stall_ends_where_the_hand_rests():
+    # blocked 5 cm above its target: without stall the descent pushes in place until the limit
+    assert steps_of_move(stall=0, floor=1.05) == 100
+    assert steps_of_move(stall=5, floor=1.05) < 15
+    # unblocked, stall changes nothing: the target is reached within tol either way
+    assert steps_of_move(stall=5, floor=0.0) == steps_of_move(stall=0, floor=0.0) < 15
+
+
 def test_resets_parse_and_refuse():
     assert parse_reset("full").describe() == {"kind": "full"}
     assert parse_reset("fixed").index == 0 and parse_reset("fixed:49").index == 49

@@ -157,12 +157,19 @@ class Controller:
         a[6] = self.grip
         return a
 
-    def move(self, target, tol: float = 0.01, limit: int = 150, hold: int = 0) -> Iterator[np.ndarray]:
+    def move(self, target, tol: float = 0.01, limit: int = 150, hold: int = 0, stall: int = 0) -> Iterator[np.ndarray]:
+        """Servo the grip site to ``target`` until within ``tol`` (or ``limit`` steps), then ``hold`` steps more;
+        with ``stall``, also stop once the grip has moved less than 2 mm over the last ``stall`` steps (it rests
+        on something), so that no demonstration pushes in place for the rest of ``limit``."""
         target = np.asarray(target, dtype=float)
+        path = [self.scene.grip_pos()]
         for _ in range(limit):
-            if np.linalg.norm(target - self.scene.grip_pos()) < tol:
+            if np.linalg.norm(target - path[-1]) < tol:
+                break
+            if stall and len(path) > stall and np.linalg.norm(path[-1] - path[-1 - stall]) < 0.002:
                 break
             yield self.action(target)
+            path.append(self.scene.grip_pos())
         for _ in range(hold):
             yield self.action(target)
 
@@ -181,11 +188,12 @@ class Controller:
 
     # -- grasps -----------------------------------------------------------------------------------------------------
     def pick(self, obj: str, at: Callable[[], tuple[np.ndarray, float]] | None = None,
-             depth: float | None = None, tries: int = 3, clearance: float = 0.1) -> Iterator[np.ndarray]:
+             depth: float | None = None, tries: int = 3, clearance: float = 0.1,
+             stall: int = 0) -> Iterator[np.ndarray]:
         """Grasp ``obj`` from above and lift it 5 cm; sets ``self.holding``. ``at()`` gives the grasp point's xy and
         yaw (default: ``top_grasp``), ``depth`` how far below the object's top the grip site goes
         (default: 3 cm, or the pads centred on an object shorter than that; never below FINGER_REACH over its
-        base)."""
+        base); with ``stall`` the descent ends where the hand comes to rest (``move``)."""
         scene = self.scene
         self.holding = False
         for attempt in range(tries):
@@ -201,7 +209,7 @@ class Controller:
             safe = max(scene.grip_pos()[2], high[2] + clearance)
             yield from self.lift_to(safe)
             yield from self.move([xy[0], xy[1], safe], tol=0.01)
-            yield from self.move([xy[0], xy[1], z], tol=0.006, limit=100, hold=3)
+            yield from self.move([xy[0], xy[1], z], tol=0.006, limit=100, hold=3, stall=stall)
             yield from self.set_gripper(CLOSED, 12)
             start = scene.pos(obj)[2]
             yield from self.move(scene.grip_pos() + [0, 0, 0.05], tol=0.01, limit=30)
@@ -429,7 +437,7 @@ def _onto_stove(c: Controller, pots: tuple[tuple[str, tuple[float, float]], ...]
         def place(offset=offset):
             return scene.pos(STOVE)[:2] + np.asarray(offset), 0.93 + 0.005  # the burner plate's top
         yield from c.pick_and_place(pot, place, lambda pot=pot: scene.on_top(STOVE, pot), release_above=0.01,
-                                    at=lambda pot=pot: (scene.pos(pot)[:2], MOKA_YAW), depth=0.045)
+                                    at=lambda pot=pot: (scene.pos(pot)[:2], MOKA_YAW), depth=0.045, stall=5)
 
 
 def _mug_onto(c: Controller, mug: str, plate: str) -> Iterator[np.ndarray]:
