@@ -198,6 +198,12 @@ class StageIIConfig:
     its floor, so its N samples are one chunk and PA-RL otherwise chooses only between it and the base chunk).
     Measured on the cpu preset with chunk noise: bin-picking seed 1 12 %, hand-insert seed 1 24 %, against 30 and 48 %
     without it (results/stage2-chunk-noise/probes/README.md)."""
+    parl_value_pessimism: float = 0.0
+    """k in the value PA-RL ranks, refines and selects by: mean_j Q_j - k std_j Q_j over the J critics (0: the mean,
+    the paper's and the release's). Not in the paper or the release: a lower confidence bound, so that best-of-N does
+    not pick the chunks the ensemble disagrees on, which is how noisy candidates inflated the values
+    (``parl_candidate_noise_std``; results/stage2-chunk-noise/probes/README.md). The TD target keeps
+    ``target_reduction``."""
     distillation_target: str = "best"
     """What PA-RL distils: "best", the single refined elite with the highest mean Q after the ascent (eq. parl_refine
     distils "the optimized chunk a*", and the authors' release takes the argmax), or "elites", all M refined elites

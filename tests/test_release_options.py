@@ -9,7 +9,7 @@ from torch import nn
 from midas.algos.residual import ResidualAgent
 from midas.config import StageIIConfig, get_preset
 from midas.errors import MidasError
-from midas.rl.losses import best_refined, distillation_loss, warmup_actor_loss
+from midas.rl.losses import best_refined, distillation_loss, refine_elites, warmup_actor_loss
 from midas.rl.networks import ResidualActor
 
 CHUNK = (2, 3)  # C = 2 steps of 3 action values: 6 values a chunk
@@ -309,3 +309,34 @@ def test_warmup_actor_source_decides_which_batches_the_offline_warmup_actor_sees
     assert (min(rows_from_success) == 1.0) == (source == "success")
     with pytest.raises(MidasError, match="stage2.warmup_actor_source"):
         tiny_agent(warmup_actor_source="demos")
+
+
+class SplitCritic(nn.Module):
+    """Three critics that agree on chunk 0 (Q = -1 each) and disagree on chunk 1 (Q = 3, -2, 2: mean 1, std 2.6)."""
+
+    num_critics = 3
+
+    def state_features(self, embedding, context=None):
+        return embedding
+
+    def q_from_features(self, features, chunk):
+        agreed = torch.full(chunk.shape[:2], -1.0)
+        split = torch.tensor([3.0, -2.0, 2.0])[:, None, None].expand(3, *chunk.shape[:2])
+        first = chunk[..., 0] > 0  # chunk 1 is the one with a positive first value
+        return torch.where(first[None], split, agreed[None].expand(3, -1, -1))
+
+
+@pytest.mark.parametrize("pessimism, chosen", [(0.0, 1), (1.0, 0)])
+def test_parl_value_pessimism_ranks_by_the_ensembles_lower_bound(pessimism, chosen):
+    candidates = torch.stack([torch.full((4,), -0.5), torch.full((4,), 0.5)])[None]  # [B=1, K=2, A'=4]
+    refined, q_before, q_after = refine_elites(SplitCritic(), torch.zeros(1, 2), candidates, 1, 0, 1e-3,
+                                               pessimism=pessimism)
+    assert torch.equal(refined[0, 0], candidates[0, chosen])
+    expected = 1.0 - pessimism * torch.tensor([3.0, -2.0, 2.0]).std().item() if chosen == 1 else -1.0
+    assert q_after.item() == pytest.approx(expected)
+    assert torch.equal(best_refined(refined, q_after)[0, 0], candidates[0, chosen])
+
+
+def test_parl_value_pessimism_must_not_be_negative():
+    with pytest.raises(MidasError, match="stage2.parl_value_pessimism is -1"):
+        tiny_agent(parl_value_pessimism=-1.0)

@@ -42,6 +42,7 @@ AT_LEAST_ZERO = {
     "residual_scale": "0 (predict the executed chunk) or a positive scale (additive residual)",
     "collect_noise_std": "a std >= 0", "base_proposal_noise_std": "a std >= 0",
     "parl_candidate_noise_std": "a std >= 0", "exploration_std": "a std >= 0",
+    "parl_value_pessimism": "0 (the ensemble mean) or a coefficient k > 0 of its std",
     "trust_region": "0 (off) or a radius > 0",
     "demo_warmup_passes": "0 (off) or a positive number of passes over the demonstrations",
     "demo_chunk_stride": "0 (consecutive chunks) or a stride >= 1 in primitive steps",
@@ -149,7 +150,8 @@ class ResidualAgent(ResidualActorCritic):
         # The distillation regresses the actor's unprojected mean onto the in-box elites, so it is pulled inside.
         refined, q_before, q_after = refine_elites(self.critics, batch["embedding"], candidates, c.elites,
                                                    c.parl_steps, c.parl_step_size, *box, precision=c.precision,
-                                                   ascent=c.parl_ascent, compiled=c.compile)
+                                                   ascent=c.parl_ascent, compiled=c.compile,
+                                                   pessimism=c.parl_value_pessimism)
         target = best_refined(refined, q_after) if c.distillation_target == "best" else refined
         loss = distillation_loss(self.actor, batch["embedding"], batch["base_chunk"], target, c.distillation,
                                  c.learn_std)

@@ -101,9 +101,11 @@ def ensemble_q_function(critics: CriticEnsemble, precision: str = "fp32", compil
     return _cached(critics, ("ensemble_q", precision), q) if compiled else q
 
 
-def mean_q_function(critics: CriticEnsemble, precision: str = "fp32", compiled: bool = False):
+def mean_q_function(critics: CriticEnsemble, precision: str = "fp32", compiled: bool = False,
+                    pessimism: float = 0.0):
     """``mean_q(features [J, B, H], chunks [B, K, A']) -> [B, K]``: the ensemble's mean Q in float32, its matmuls in
-    ``precision``. With ``compiled`` the function is ``torch.compile``d once per ensemble and precision: inductor fuses
+    ``precision``; with ``pessimism`` k > 0 the lower bound mean_j Q_j - k std_j Q_j (the critics' disagreement
+    counted against a chunk). With ``compiled`` the function is ``torch.compile``d once per ensemble and precision: inductor fuses
     the LayerNorms, ReLUs and bf16 casts, which take most of the eager ascent's time
     (results/stage2/update_cost_fast.md).
     Where compilation fails (no C++ compiler, an unsupported platform) it warns once and runs eagerly."""
@@ -112,12 +114,15 @@ def mean_q_function(critics: CriticEnsemble, precision: str = "fp32", compiled: 
 
     def mean_q(features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         with matmul_precision(precision):
-            return module().q_from_features(features, actions).float().mean(dim=0)
+            q = module().q_from_features(features, actions).float()
+        if pessimism:
+            return q.mean(dim=0) - pessimism * q.std(dim=0)
+        return q.mean(dim=0)
 
-    return _cached(critics, ("mean_q", precision), mean_q) if compiled else mean_q
+    return _cached(critics, ("mean_q", precision, pessimism), mean_q) if compiled else mean_q
 
 
-def _cached(critics: CriticEnsemble, key: tuple[str, str], function):
+def _cached(critics: CriticEnsemble, key: tuple, function):
     """The compiled ``function`` for this ensemble object and key, compiled on first use; per object, so that a deep
     copy (the target critics) does not share the original's closure."""
     cache = _COMPILED.setdefault(critics, {})
@@ -156,11 +161,12 @@ def _compiled_or_eager(function):
 def refine_elites(critics: CriticEnsemble, embedding: torch.Tensor, candidates: torch.Tensor, elites: int,
                   steps: int, step_size: float, low: torch.Tensor | None = None,
                   high: torch.Tensor | None = None, precision: str = "fp32", ascent: str = "gradient",
-                  context: torch.Tensor | None = None, compiled: bool = False,
+                  context: torch.Tensor | None = None, compiled: bool = False, pessimism: float = 0.0,
                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """PA-RL's action optimisation: keep the top-M of the K candidates by mean ensemble Q, then ``steps`` of
     gradient ascent on the mean Q, kept inside the action box [-1, 1] or inside [low, high] (tensors broadcastable to
-    [B, M, A']: a trust region around the base chunk). ``context`` is the critics' extra state input, if they take one
+    [B, M, A']: a trust region around the base chunk). With ``pessimism`` k > 0, the ranking, the ascent and the
+    returned scores use mean_j Q_j - k std_j Q_j instead of the mean. ``context`` is the critics' extra state input, if they take one
     (DICE-RL's: the base chunk).
 
     ``ascent="gradient"``: a <- a + step_size * grad_a Q (eq. parl_refine). ``"normalized"``: each chunk moves
@@ -171,7 +177,7 @@ def refine_elites(critics: CriticEnsemble, embedding: torch.Tensor, candidates: 
     and with ``compiled`` the action-dependent forward is compiled (:func:`mean_q_function`).
     Returns (refined elites [B, M, A'], their Q before refinement [B, M], after [B, M]).
     """
-    mean_q = mean_q_function(critics, precision, compiled)
+    mean_q = mean_q_function(critics, precision, compiled, pessimism)
     for p in critics.parameters():
         p.requires_grad_(False)
     try:
