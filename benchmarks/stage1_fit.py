@@ -6,7 +6,10 @@ dimension, over all values and over each chunk's first action. A policy that fai
 error is small suffers from compounding error; one whose error is large is under-fitted (more Stage I steps).
 
 Run:  python benchmarks/stage1_fit.py --demos runs/bench/libero-10-2/s0/demos --policy runs/bench/libero-10-2/s0/stage1
-          [--policy OTHER ...] [--base] [--json fit.json]
+          [--policy OTHER ...] [--base] [--phases 5] [--json fit.json]
+
+``--phases N`` also splits each demonstration's windows into N equal parts by time and reports the error per part
+(averaged over demonstrations), to see whether the fit is worse in some phase of the task.
 """
 
 from __future__ import annotations
@@ -41,6 +44,17 @@ def open_loop_error(policy, states: torch.Tensor, chunks: torch.Tensor, instruct
     return torch.cat(errors)
 
 
+def phase_errors(error: torch.Tensor, parts: np.ndarray, demo_of: np.ndarray, phases: int) -> list[dict]:
+    """Per time part: the per-dimension error averaged within each demonstration, then over demonstrations."""
+    out = []
+    for k in range(phases):
+        per_demo = [error[torch.as_tensor((parts == k) & (demo_of == d))].mean(dim=(0, 1))
+                    for d in np.unique(demo_of) if ((parts == k) & (demo_of == d)).any()]
+        mean = torch.stack(per_demo).mean(dim=0)
+        out.append({"per_dim": mean.tolist(), "all": mean.mean().item()})
+    return out
+
+
 def main() -> None:
     try:
         measure()
@@ -54,6 +68,8 @@ def measure() -> None:
     parser.add_argument("--policy", action="append", default=[], help="a policy or run folder (repeatable)")
     parser.add_argument("--base", action="store_true", help="also the generalist midas ships for the task's family")
     parser.add_argument("--seed", type=int, default=0, help="seed of the flow noise")
+    parser.add_argument("--phases", type=int, default=0, help="also report the error in N equal time parts of each"
+                        " demonstration (0: off)")
     parser.add_argument("--json", help="write the numbers here")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -63,7 +79,13 @@ def measure() -> None:
         raise SystemExit(f"{args.demos}: holds demonstrations of {tasks}: expected one task.")
     family, _ = find_task(tasks[0])
     env_config = EnvConfig(family=family.name)
+    if args.phases < 0:
+        raise SystemExit(f"--phases is {args.phases}: expected 0 (off) or a positive number of parts.")
     windows = [episode_to_chunks(e, env_config, stride=1) for e in episodes]
+    # the time part of each window within its demonstration: 0 .. phases - 1
+    parts = np.concatenate([np.minimum(np.arange(len(w["state"])) * max(args.phases, 1) // len(w["state"]),
+                                       max(args.phases, 1) - 1) for w in windows])
+    demo_of = np.concatenate([np.full(len(w["state"]), i) for i, w in enumerate(windows)])
     states = torch.as_tensor(np.concatenate([w["state"] for w in windows]))
     chunks = torch.as_tensor(np.concatenate([w["chunk"] for w in windows]))
     policies = {folder: folder for folder in args.policy}  # label -> folder
@@ -79,8 +101,16 @@ def measure() -> None:
     for label, folder in policies.items():
         error = open_loop_error(load_policy(folder), states, chunks, episodes[0].instruction, args.seed)
         fit = {"per_dim": error.mean(dim=(0, 1)).tolist(), "all": error.mean().item(), "first": error[:, 0].mean().item()}
+        if args.phases:
+            fit["phases"] = phase_errors(error, parts, demo_of, args.phases)
         report["policies"][label] = fit
         print(f"| {label} | {', '.join(f'{v:.3f}' for v in fit['per_dim'])} | {fit['all']:.4f} | {fit['first']:.4f} |")
+    for label, fit in report["policies"].items():
+        if args.phases:
+            print(f"\n{label}, by time part of the demonstrations (mean over them):")
+            print("| part | mean abs error per action dim | all values |\n|---|---|---|")
+            for k, part in enumerate(fit["phases"]):
+                print(f"| {k + 1} of {args.phases} | {', '.join(f'{v:.3f}' for v in part['per_dim'])} | {part['all']:.4f} |")
     if args.json:
         atomic_write_json(Path(args.json), report)
 
