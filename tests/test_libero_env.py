@@ -234,6 +234,21 @@ def test_a_scripted_demonstration_in_the_episode_format(tmp_path):
     (back,) = read_episodes(tmp_path / "demos")
     np.testing.assert_array_equal(back.actions, episode.actions)
     assert back.instruction == get_task("libero-10-5").instruction
+    # The env is deterministic: the recorded actions, replayed chunk by chunk from the episode's reset seed,
+    # pass through the recorded states and succeed (so a BC policy's failures are its own, not the simulator's).
+    env = get_family("libero").make("libero-10-5", "fixed:0", EnvConfig(family="libero"), seed=0)
+    obs, _ = env.reset(seed=episode.seed)
+    np.testing.assert_array_equal(obs["state"], episode.states[0])
+    chunk, t, terminated = env.chunk_shape[0], 0, False
+    while t < episode.length and not terminated:
+        actions = episode.actions[t:t + chunk]
+        padded = np.concatenate([actions, np.repeat(actions[-1:], chunk - len(actions), axis=0)])
+        obs, _, terminated, _, _ = env.step_chunk(padded)
+        t += chunk
+        if not terminated:
+            np.testing.assert_array_equal(obs["state"], episode.states[t])
+    env.close()
+    assert terminated
 
 
 def test_every_libero_task_has_a_script_and_others_are_refused():
