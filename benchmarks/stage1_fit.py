@@ -100,7 +100,8 @@ def measure() -> None:
     print("|---|---|---|---|")
     for label, folder in policies.items():
         error = open_loop_error(load_policy(folder), states, chunks, episodes[0].instruction, args.seed)
-        fit = {"per_dim": error.mean(dim=(0, 1)).tolist(), "all": error.mean().item(), "first": error[:, 0].mean().item()}
+        fit = {"per_dim": error.mean(dim=(0, 1)).tolist(), "all": error.mean().item(),
+               "first": error[:, 0].mean().item()}
         if args.phases:
             fit["phases"] = phase_errors(error, parts, demo_of, args.phases)
         report["policies"][label] = fit
@@ -110,7 +111,8 @@ def measure() -> None:
             print(f"\n{label}, by time part of the demonstrations (mean over them):")
             print("| part | mean abs error per action dim | all values |\n|---|---|---|")
             for k, part in enumerate(fit["phases"]):
-                print(f"| {k + 1} of {args.phases} | {', '.join(f'{v:.3f}' for v in part['per_dim'])} | {part['all']:.4f} |")
+                per_dim = ", ".join(f"{v:.3f}" for v in part["per_dim"])
+                print(f"| {k + 1} of {args.phases} | {per_dim} | {part['all']:.4f} |")
     if args.json:
         atomic_write_json(Path(args.json), report)
 

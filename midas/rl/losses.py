@@ -105,8 +105,8 @@ def mean_q_function(critics: CriticEnsemble, precision: str = "fp32", compiled: 
                     pessimism: float = 0.0):
     """``mean_q(features [J, B, H], chunks [B, K, A']) -> [B, K]``: the ensemble's mean Q in float32, its matmuls in
     ``precision``; with ``pessimism`` k > 0 the lower bound mean_j Q_j - k std_j Q_j (the critics' disagreement
-    counted against a chunk). With ``compiled`` the function is ``torch.compile``d once per ensemble and precision: inductor fuses
-    the LayerNorms, ReLUs and bf16 casts, which take most of the eager ascent's time
+    counted against a chunk). With ``compiled`` the function is ``torch.compile``d once per ensemble, precision and
+    pessimism: inductor fuses the LayerNorms, ReLUs and bf16 casts, which take most of the eager ascent's time
     (results/stage2/update_cost_fast.md).
     Where compilation fails (no C++ compiler, an unsupported platform) it warns once and runs eagerly."""
     module = weakref.ref(critics)
@@ -166,8 +166,8 @@ def refine_elites(critics: CriticEnsemble, embedding: torch.Tensor, candidates: 
     """PA-RL's action optimisation: keep the top-M of the K candidates by mean ensemble Q, then ``steps`` of
     gradient ascent on the mean Q, kept inside the action box [-1, 1] or inside [low, high] (tensors broadcastable to
     [B, M, A']: a trust region around the base chunk). With ``pessimism`` k > 0, the ranking, the ascent and the
-    returned scores use mean_j Q_j - k std_j Q_j instead of the mean. ``context`` is the critics' extra state input, if they take one
-    (DICE-RL's: the base chunk).
+    returned scores use mean_j Q_j - k std_j Q_j instead of the mean. ``context`` is the critics' extra state input,
+    if they take one (DICE-RL's: the base chunk).
 
     ``ascent="gradient"``: a <- a + step_size * grad_a Q (eq. parl_refine). ``"normalized"``: each chunk moves
     ``step_size`` in L2 along its gradient's direction, a <- a + step_size * g / ||g||, whatever Q's scale.
