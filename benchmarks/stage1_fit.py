@@ -44,15 +44,15 @@ def open_loop_error(policy, states: torch.Tensor, chunks: torch.Tensor, instruct
     return torch.cat(errors)
 
 
-def phase_errors(error: torch.Tensor, parts: np.ndarray, demo_of: np.ndarray, phases: int) -> list[dict]:
-    """Per time part: the per-dimension error averaged within each demonstration, then over demonstrations."""
-    out = []
-    for k in range(phases):
-        per_demo = [error[torch.as_tensor((parts == k) & (demo_of == d))].mean(dim=(0, 1))
-                    for d in np.unique(demo_of) if ((parts == k) & (demo_of == d)).any()]
-        mean = torch.stack(per_demo).mean(dim=0)
-        out.append({"per_dim": mean.tolist(), "all": mean.mean().item()})
-    return out
+def phase_errors(error: torch.Tensor, lengths: list[int], phases: int) -> list[dict]:
+    """Per time part: the per-dimension error averaged within each demonstration (its ``lengths[i]`` consecutive
+    windows of ``error`` cut into ``phases`` equal parts by time), then over demonstrations."""
+    per_demo = []  # [demos, phases, A]
+    for demo in torch.split(error, lengths):
+        part = torch.as_tensor(np.arange(len(demo)) * phases // len(demo))
+        per_demo.append(torch.stack([demo[part == k].mean(dim=(0, 1)) for k in range(phases)]))
+    mean = torch.stack(per_demo).nanmean(dim=0)  # a demo shorter than ``phases`` leaves some parts empty
+    return [{"per_dim": row.tolist(), "all": row.mean().item()} for row in mean]
 
 
 def main() -> None:
@@ -82,10 +82,6 @@ def measure() -> None:
     if args.phases < 0:
         raise SystemExit(f"--phases is {args.phases}: expected 0 (off) or a positive number of parts.")
     windows = [episode_to_chunks(e, env_config, stride=1) for e in episodes]
-    # the time part of each window within its demonstration: 0 .. phases - 1
-    parts = np.concatenate([np.minimum(np.arange(len(w["state"])) * max(args.phases, 1) // len(w["state"]),
-                                       max(args.phases, 1) - 1) for w in windows])
-    demo_of = np.concatenate([np.full(len(w["state"]), i) for i, w in enumerate(windows)])
     states = torch.as_tensor(np.concatenate([w["state"] for w in windows]))
     chunks = torch.as_tensor(np.concatenate([w["chunk"] for w in windows]))
     policies = {folder: folder for folder in args.policy}  # label -> folder
@@ -103,7 +99,7 @@ def measure() -> None:
         fit = {"per_dim": error.mean(dim=(0, 1)).tolist(), "all": error.mean().item(),
                "first": error[:, 0].mean().item()}
         if args.phases:
-            fit["phases"] = phase_errors(error, parts, demo_of, args.phases)
+            fit["phases"] = phase_errors(error, [len(w["state"]) for w in windows], args.phases)
         report["policies"][label] = fit
         print(f"| {label} | {', '.join(f'{v:.3f}' for v in fit['per_dim'])} | {fit['all']:.4f} | {fit['first']:.4f} |")
     for label, fit in report["policies"].items():

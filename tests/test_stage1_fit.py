@@ -3,7 +3,6 @@
 import importlib.util
 from pathlib import Path
 
-import numpy as np
 import torch
 
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "stage1_fit.py"
@@ -20,8 +19,6 @@ def test_phase_errors_average_within_each_demo_then_over_demos():
     fit = load_script()
     # demo 0: 4 windows, error 1 in its first half and 3 in its second; demo 1: 2 windows, error 5 then 7
     error = torch.tensor([1.0, 1.0, 3.0, 3.0, 5.0, 7.0])[:, None, None].expand(6, 2, 3)
-    parts = np.array([0, 0, 1, 1, 0, 1])
-    demo_of = np.array([0, 0, 0, 0, 1, 1])
-    phases = fit.phase_errors(error, parts, demo_of, 2)
+    phases = fit.phase_errors(error, [4, 2], 2)
     assert [p["all"] for p in phases] == [3.0, 5.0]  # (1 + 5) / 2, (3 + 7) / 2: demos weigh equally
     assert phases[0]["per_dim"] == [3.0, 3.0, 3.0]
