@@ -66,6 +66,7 @@ def test_dsrl_executes_the_base_policy_decoding_the_actors_noise():
 
 
 def test_dsrl_critic_learns_on_the_stored_noise_and_the_temperature_moves():
+    torch.manual_seed(0)  # the initial critics, so that they start away from the target as asserted
     agent = DSRLAgent(6, CHUNK, dataclasses.replace(TINY_DSRL, critic_lr=1e-2))
     data = batch() | {"terminal": torch.ones(5)}  # every target is the reward, -1
     q = lambda: agent.critics(data["embedding"], data["noise"].flatten(1)[:, None]).mean().item()  # noqa: E731
