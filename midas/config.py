@@ -204,6 +204,18 @@ class StageIIConfig:
     not pick the chunks the ensemble disagrees on, which is how noisy candidates inflated the values
     (``parl_candidate_noise_std``; results/stage2-chunk-noise/probes/README.md). The TD target keeps
     ``target_reduction``."""
+    policy_extraction: str = "parl"
+    """How the actor learns from the critics online: "parl", PA-RL (Algorithm 1: rank, refine, distil), or "qgrad",
+    a diagnostic that is not MiDAS: DICE-RL's TD3+BC-style loss on MiDAS's actor and critics, -mean_K Q(s, a_k) over
+    K = ``candidates`` reparameterised actor chunks plus ``qgrad_penalty_weight`` x ||a_k - clip(a_base)||^2 on the
+    states where DICE-RL's filter leaves that anchor on (``qgrad_filter_threshold``). Everything else (data, warmup,
+    critics, schedule, acting) stays MiDAS's, so it isolates the policy update from the pipeline
+    (results/stage2-inverse-hybrid/README.md)."""
+    qgrad_penalty_weight: float = 1.0
+    """With ``policy_extraction="qgrad"``: the anchor's weight (DICE-RL's lambda, its table's 1.0)."""
+    qgrad_filter_threshold: float = 0.5
+    """With ``policy_extraction="qgrad"``: the anchor is off where Q(s, a_mean) >= Q(s, a_base) and
+    Q(s, a_mean) - MC(s) <= this (DICE-RL's epsilon, 0.5)."""
     distillation_target: str = "best"
     """What PA-RL distils: "best", the single refined elite with the highest mean Q after the ascent (eq. parl_refine
     distils "the optimized chunk a*", and the authors' release takes the argmax), or "elites", all M refined elites

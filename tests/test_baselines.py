@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 import torch
 
-from midas.algos.dice_rl import DiceRLAgent, anchor_mask
+from midas.algos.dice_rl import DiceRLAgent
 from midas.algos.dsrl import DSRLAgent
 from midas.algos.residual import ResidualAgent, success_bc_loss
 from midas.config import DiceRLConfig, DSRLConfig, EnvConfig, FilteredBCConfig, StageIIConfig, get_preset
 from midas.envs.resets import FixedReset
 from midas.errors import MidasError
-from midas.rl.losses import refine_elites
+from midas.rl.losses import anchor_mask, refine_elites
 from midas.rl.networks import ResidualActor
 from tests.test_stage2 import make_run, tiny_config
 

@@ -340,3 +340,30 @@ def test_parl_value_pessimism_ranks_by_the_ensembles_lower_bound(pessimism, chos
 def test_parl_value_pessimism_must_not_be_negative():
     with pytest.raises(MidasError, match="stage2.parl_value_pessimism is -1"):
         tiny_agent(parl_value_pessimism=-1.0)
+
+
+@pytest.mark.parametrize("mc_return, toward", [(0.0, "peak"), (-10.0, "base")])
+def test_qgrad_extraction_climbs_q_unless_the_filter_anchors_it_to_the_base(mc_return, toward):
+    """The "qgrad" diagnostic: with the anchor off (the actor beats the base and its value is not above MC + eps) the
+    actor's mean climbs the critics to their peak; with it on and a heavy weight it stays by the base chunk."""
+    torch.manual_seed(0)
+    agent = tiny_agent(policy_extraction="qgrad", qgrad_penalty_weight=10.0, actor_lr=1e-2)
+    base = torch.full((8, *CHUNK), -0.5)
+    peak = torch.full((8, CHUNK[0] * CHUNK[1]), 0.5)
+    agent.critics = PeakedCritic(peak)
+    batch = {**batch_with_base(base), "mc_return": torch.full((8,), mc_return)}
+    start = agent.actor.mean_action(batch["embedding"], base)
+    for _ in range(150):
+        metrics = agent.actor_update(batch)
+    assert metrics["penalty_on"] == (1.0 if toward == "base" else 0.0)
+    mean = agent.actor.mean_action(batch["embedding"], base)
+    to_peak, to_base = (mean - peak).abs().mean(), (mean - base.flatten(1)).abs().mean()
+    if toward == "peak":
+        assert to_peak < 0.5 * (start - peak).abs().mean()
+    else:  # the optimum of -Q + 10 ||a - a_base||^2 lies at (peak + 10 base) / 11
+        assert to_base < 0.2 < to_peak
+
+
+def test_policy_extraction_must_name_a_known_update():
+    with pytest.raises(MidasError, match="stage2.policy_extraction is 'sac'"):
+        tiny_agent(policy_extraction="sac")

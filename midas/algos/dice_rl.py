@@ -25,16 +25,16 @@ import torch.nn.functional as F
 from midas.algos.agent import EXPLORATION_NOISES, ResidualActorCritic, Schedule
 from midas.config import DiceRLConfig
 from midas.errors import MidasError
-from midas.rl.losses import PRECISIONS, best_refined, critic_loss, ensemble_q_function, refine_elites
-from midas.rl.networks import CriticEnsemble, ResidualActor, polyak_update
-
-
-def anchor_mask(q_current: torch.Tensor, q_base: torch.Tensor, mc_return: torch.Tensor,
-                threshold: float) -> torch.Tensor:
-    """1.0 where the zero-residual penalty applies, 0.0 exactly where Q(s, a_cur) >= Q(s, a_base) and
-    Q(s, a_cur) - MC <= threshold (the current action improves on the base and its value is not over-estimated)."""
-    off = (q_current >= q_base) & (q_current - mc_return <= threshold)
-    return (~off).float()
+from midas.rl.losses import (
+    PRECISIONS,
+    anchor_mask,
+    anchored_q_loss,
+    best_refined,
+    critic_loss,
+    ensemble_q_function,
+    refine_elites,
+)
+from midas.rl.networks import CriticEnsemble, ResidualActor, frozen, polyak_update
 
 
 POLICY_EXTRACTIONS = ("td3bc", "parl")
@@ -120,15 +120,10 @@ class DiceRLAgent(ResidualActorCritic):
         mask = self.penalty_mask(batch)
         delta = self.actor.sample_squashed(embedding, base, c.action_samples)  # [B, K, A']
         chunks = self.actor.compose(delta, base)
-        for p in self.critics.parameters():
-            p.requires_grad_(False)
-        try:
+        with frozen(self.critics):
             q = ensemble_q_function(self.critics, c.precision)(embedding, chunks, base).mean(dim=0)  # [B, K]
-        finally:
-            for p in self.critics.parameters():
-                p.requires_grad_(True)
-        penalty = c.penalty_weight * c.residual_scale ** 2 * delta.pow(2).sum(-1).mean(-1)  # [B]
-        loss = -q.mean() + (mask * penalty).mean()
+        distance = c.residual_scale ** 2 * delta.pow(2).sum(-1).mean(-1)  # [B]
+        loss = anchored_q_loss(q, distance, mask, c.penalty_weight)
         self._step(self.actor_optimizer, self.actor.parameters(), loss)
         return {"actor_loss": loss.item(), "actor_q": q.mean().item(), "penalty_on": mask.mean().item(),
                 "residual_norm": delta.detach().pow(2).sum(-1).sqrt().mean().item()}

@@ -18,6 +18,8 @@ from midas.rl.losses import (
     DISTILLATION_LOSSES,
     PRECISIONS,
     TARGET_REDUCTIONS,
+    anchor_mask,
+    anchored_q_loss,
     best_refined,
     critic_loss,
     distillation_loss,
@@ -26,15 +28,17 @@ from midas.rl.losses import (
     td_target,
     warmup_actor_loss,
 )
-from midas.rl.networks import CriticEnsemble, ResidualActor, polyak_update
+from midas.rl.networks import CriticEnsemble, ResidualActor, frozen, polyak_update
 
 
 DISTILLATION_TARGETS = ("best", "elites")
+POLICY_EXTRACTIONS = ("parl", "qgrad")
 ONLINE_ACTIONS = ("mean", "sample")
 WARMUP_ACTOR_TARGETS = ("executed", "base")
 WARMUP_ACTOR_SOURCES = ("mixed", "success")
 CHOICES = {"parl_ascent": ASCENTS, "distillation": DISTILLATION_LOSSES, "target_reduction": TARGET_REDUCTIONS,
-           "distillation_target": DISTILLATION_TARGETS, "precision": PRECISIONS, "online_action": ONLINE_ACTIONS,
+           "distillation_target": DISTILLATION_TARGETS,
+           "policy_extraction": POLICY_EXTRACTIONS, "precision": PRECISIONS, "online_action": ONLINE_ACTIONS,
            "exploration_noise": EXPLORATION_NOISES,
            "warmup_actor_target": WARMUP_ACTOR_TARGETS, "warmup_actor_source": WARMUP_ACTOR_SOURCES}
 """The StageIIConfig fields that name one of a few choices, and those choices."""
@@ -44,6 +48,7 @@ AT_LEAST_ZERO = {
     "parl_candidate_noise_std": "a std >= 0", "exploration_std": "a std >= 0",
     "parl_value_pessimism": "0 (the ensemble mean) or a coefficient k > 0 of its std",
     "trust_region": "0 (off) or a radius > 0",
+    "qgrad_penalty_weight": "a weight >= 0", "qgrad_filter_threshold": "a threshold >= 0",
     "demo_warmup_passes": "0 (off) or a positive number of passes over the demonstrations",
     "demo_chunk_stride": "0 (consecutive chunks) or a stride >= 1 in primitive steps",
 }
@@ -132,6 +137,33 @@ class ResidualAgent(ResidualActorCritic):
         return {"warmup_actor_loss": loss.item()}
 
     def actor_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        if self.config.policy_extraction == "qgrad":
+            return self.q_gradient_actor_update(batch)
+        return self.parl_actor_update(batch)
+
+    def q_gradient_actor_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        """The "qgrad" diagnostic: DICE-RL's anchored Q-gradient loss on this actor (the chunks projected into the
+        trust region, if on) and these critics."""
+        c = self.config
+        embedding, base_chunk = batch["embedding"], batch["base_chunk"]
+        base = base_chunk.flatten(1).clamp(-1.0, 1.0)[:, None]  # [B, 1, A']
+        q_function = ensemble_q_function(self.critics, c.precision)
+        with torch.no_grad():
+            current = self.project(self.actor.mean_action(embedding, base_chunk)[:, None], base_chunk)
+            q_current, q_base = q_function(embedding, torch.cat([current, base], dim=1)).mean(dim=0).unbind(dim=1)
+            mask = anchor_mask(q_current, q_base, batch["mc_return"], c.qgrad_filter_threshold)
+        chunks = self.project(self.actor.sample(embedding, base_chunk, c.candidates), base_chunk)  # [B, K, A']
+        with frozen(self.critics):
+            q = q_function(embedding, chunks).mean(dim=0)  # [B, K]
+        distance = (chunks - base).pow(2).sum(-1).mean(-1)  # [B]
+        loss = anchored_q_loss(q, distance, mask, c.qgrad_penalty_weight)
+        norm = self._step(self.actor_optimizer, self.actor.parameters(), loss)
+        with torch.no_grad():
+            std = self.actor.distribution(embedding, base_chunk)[1].mean().item()
+        return {"actor_loss": loss.item(), "actor_q": q.mean().item(), "penalty_on": mask.mean().item(),
+                "target_base_gap": (current - base).abs().mean().item(), "actor_std": std, "actor_grad_norm": norm}
+
+    def parl_actor_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         """PA-RL: N candidates from pi_res per state (and the clipped base chunk, and the executed chunk), top-M by mean
         Q, gradient ascent on Q, distil the best refined elite (or all M)."""
         c = self.config

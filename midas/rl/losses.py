@@ -18,6 +18,21 @@ from midas.rl.networks import CriticEnsemble, ResidualActor
 TARGET_REDUCTIONS = ("mean", "min")
 
 
+def anchor_mask(q_current: torch.Tensor, q_base: torch.Tensor, mc_return: torch.Tensor,
+                threshold: float) -> torch.Tensor:
+    """DICE-RL's filter: 1.0 where the anchor to the base chunk applies, 0.0 exactly where Q(s, a_cur) >= Q(s, a_base)
+    and Q(s, a_cur) - MC <= threshold (the current action improves on the base and its value is not over-estimated)."""
+    off = (q_current >= q_base) & (q_current - mc_return <= threshold)
+    return (~off).float()
+
+
+def anchored_q_loss(q: torch.Tensor, distance: torch.Tensor, mask: torch.Tensor, penalty_weight: float) -> torch.Tensor:
+    """DICE-RL's TD3+BC-style actor loss: -mean Q over K reparameterised chunks per state (their values ``q`` [B, K],
+    the critics frozen), plus ``penalty_weight`` x ``distance`` [B] (the chunks' mean squared distance to the base
+    chunk) on the states where ``mask`` [B] is 1."""
+    return -q.mean() + (mask * penalty_weight * distance).mean()
+
+
 def td_target(reward: torch.Tensor, discount: torch.Tensor, terminal: torch.Tensor,
               next_q: torch.Tensor, reduction: str = "mean") -> torch.Tensor:
     """Eq. (TD): y = r + gamma^steps (1 - terminal) mean_j Qbar_j(s', a').

@@ -14,6 +14,7 @@ PA-RL distillation), the critics' by the TD loss; the target ensemble keeps a Po
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import torch
@@ -181,6 +182,18 @@ class CriticEnsemble(nn.Module):
                     x = F.layer_norm(x, x.shape[-1:]) * self.norm_scales[i] + self.norm_shifts[i]
                 x = F.relu(x)
         return x.view(self.num_critics, b, k)
+
+
+@contextlib.contextmanager
+def frozen(module: nn.Module):
+    """No gradients into ``module``'s parameters inside the block (an actor loss through the critics)."""
+    for p in module.parameters():
+        p.requires_grad_(False)
+    try:
+        yield module
+    finally:
+        for p in module.parameters():
+            p.requires_grad_(True)
 
 
 @torch.no_grad()
