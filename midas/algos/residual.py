@@ -160,6 +160,7 @@ class ResidualAgent(ResidualActorCritic):
         norm = self._step(self.actor_optimizer, self.actor.parameters(), loss)
         with torch.no_grad():
             std = self.actor.distribution(embedding, base_chunk)[1].mean().item()
+        # target_base_gap under PA-RL's name: here the actor's own mean chunk's distance to the base chunk
         return {"actor_loss": loss.item(), "actor_q": q.mean().item(), "penalty_on": mask.mean().item(),
                 "target_base_gap": (current - base).abs().mean().item(), "actor_std": std, "actor_grad_norm": norm}
 
