@@ -11,7 +11,6 @@ Run:  python benchmarks/flow_noise_eval.py --policy runs/bench/libero-10-1/s0/st
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import torch
@@ -22,7 +21,7 @@ from midas.errors import MidasError
 from midas.evaluation import evaluate
 from midas.io import atomic_write_json
 from midas.policies.loading import load_policy
-from midas.provenance import capture, finish
+from midas.provenance import capture_script, finish
 
 
 class ScaledNoise:
@@ -45,8 +44,7 @@ def main() -> None:
     parser.add_argument("--json", help="write the results here")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    # commit, dirty flag, machine and load, as midas commands record them; the command without this checkout's path
-    provenance = capture() | {"command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]])}
+    provenance = capture_script()  # commit, dirty flag, machine and load, as midas commands record them
     try:
         family, task = find_task(args.task)
         if any(s < 0 for s in args.scale):

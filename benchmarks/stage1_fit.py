@@ -15,7 +15,6 @@ Run:  python benchmarks/stage1_fit.py --demos runs/bench/libero-10-2/s0/demos --
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +28,7 @@ from midas.errors import MidasError
 from midas.io import atomic_write_json
 from midas.policies.folders import default_generalist
 from midas.policies.loading import load_policy
-from midas.provenance import capture, finish
+from midas.provenance import capture_script, finish
 
 
 def open_loop_error(policy, states: torch.Tensor, chunks: torch.Tensor, instruction: str, seed: int,
@@ -75,8 +74,7 @@ def measure() -> None:
     parser.add_argument("--json", help="write the numbers here")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    # commit, dirty flag, machine and load, as midas commands record them; the command without this checkout's path
-    provenance = capture() | {"command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]])}
+    provenance = capture_script()  # commit, dirty flag, machine and load, as midas commands record them
     episodes = read_episodes(args.demos)
     tasks = sorted({e.task for e in episodes})
     if len(tasks) != 1:

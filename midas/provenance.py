@@ -78,6 +78,12 @@ def capture(argv: list[str] | None = None) -> dict[str, Any]:
             "python": platform.python_version(), "torch": torch.__version__}
 
 
+def capture_script() -> dict[str, Any]:
+    """:func:`capture` for a script under benchmarks/: its command named by the script's file name, without this
+    checkout's path."""
+    return capture() | {"command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]])}
+
+
 def finish(block: dict[str, Any] | None) -> dict[str, Any]:
     """A copy of ``block`` closed now: the finish time and the load at the end. Without a block (a caller that
     captured none at its start) a new one is made, started now."""
