@@ -96,11 +96,13 @@ def cmd_demos(args: DemosArgs) -> int:
     env = make_env(task.name, reset, EnvConfig(max_episode_steps=args.max_steps, family=family.name), seed=args.seed)
     start = time.time()
     with tqdm(total=args.num, desc=f"demos {task.name}", unit="demo", disable=args.quiet) as bar:
-        result = collect_demonstrations(env, args.num, args.seed, args.max_tries, progress=bar)
+        result = collect_demonstrations(env, args.num, args.seed, args.max_tries, progress=bar,
+                                        noise_std=args.noise_std, noise_label=args.noise_label)
     env.close()
+    noise = {"noise_std": args.noise_std, "noise_label": args.noise_label} if args.noise_std > 0 else {}
     write_episodes(out, result.episodes, overwrite=args.overwrite,
                    extra_info={"collection": {"task": task.name, "num": args.num, "seed": args.seed,
-                                              "reset": reset_spec,
+                                              "reset": reset_spec, **noise,
                                               "attempts": result.attempts, "failures": result.failures}})
     print(f"kept {len(result.episodes)} successful demonstration(s) of {task.name} out of {result.attempts} tries"
           f" ({result.failures} failed and discarded) in {time.time() - start:.1f} s")

@@ -107,6 +107,12 @@ class DemosArgs(Quiet, Command):
     """give up after this many episodes (default 10 x num)"""
     max_steps: int = 500
     """primitive-step limit of an episode"""
+    noise_std: float = 0.0
+    """std of a Gaussian offset per action value, drawn every chunk and held over it, added to the expert's executed
+    actions (0: the clean expert; not in the paper, whose demonstrations are a human's)"""
+    noise_label: Literal["expert", "executed"] = "expert"
+    """with --noise-std: store the expert's own action at each state the noise led to ("expert": recovery
+    demonstrations, DART-style) or the executed noisy action ("executed")"""
     overwrite: bool = False
     """replace an existing output folder (only once complete)"""
 

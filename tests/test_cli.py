@@ -20,11 +20,22 @@ def test_demos_end_to_end(tmp_path, capsys):
     assert main(["inspect", str(out)]) == 0
 
 
+def test_recovery_demos_record_their_noise(tmp_path, capsys):
+    out = tmp_path / "demos"
+    assert main(["demos", "--task", "door-unlock", "--reset", "fixed", "--noise-std", "0.1", "--out", str(out),
+                 "--quiet"]) == 0
+    collection = json.loads((out / "meta" / "info.json").read_text())["midas"]["collection"]
+    assert collection["noise_std"] == 0.1 and collection["noise_label"] == "expert"
+    assert main(["inspect", str(out)]) == 0
+    assert '"noise_label": "expert"' in capsys.readouterr().out
+
+
 @pytest.mark.parametrize("args, message", [
     (["--task", "door-lok"], "did you mean 'door-lock'"),
     (["--task", "door-lock", "--num", "0"], "--num is 0"),
     (["--task", "door-lock", "--reset", "near"], "Bad reset spec"),
     (["--task", "door-lock", "--seed", "-1"], "--seed is -1"),
+    (["--task", "door-lock", "--noise-std", "-0.1"], "noise std is -0.1"),
 ])
 def test_demo_bad_input_is_one_sentence_and_writes_nothing(tmp_path, capsys, args, message):
     out = tmp_path / "demos"

@@ -14,10 +14,11 @@ from midas.policies.generalist.pretrain import collect_task_demos
 TASK, C = "door-unlock", 10
 
 
-def offsets(noise_std):
+def offsets(noise_std, noise_label="executed"):
     """(stored action - the clean expert action at the stored state, whether the noisy action was clipped)."""
     expert = ScriptedExpert(TASK)
-    episode = run_expert_episode(ChunkedMetaWorldEnv(TASK, "fixed", seed=0), expert, seed=3, noise_std=noise_std)
+    episode = run_expert_episode(ChunkedMetaWorldEnv(TASK, "fixed", seed=0), expert, seed=3, noise_std=noise_std,
+                                 noise_label=noise_label)
     clean = np.stack([expert.act(s) for s in episode.states[:-1]])
     raw = episode.actions - clean
     return raw, np.abs(episode.actions) >= 1.0 - 1e-6
@@ -39,6 +40,21 @@ def test_the_noise_is_held_for_a_chunk_and_drawn_anew_at_the_next():
     assert np.abs(raw).max() > 0.01
     free_both = ~clipped[0] & ~clipped[C]
     assert np.any(np.abs(raw[0] - raw[C])[free_both] > 1e-4)  # a new draw per chunk
+
+
+def test_recovery_demos_store_the_experts_action_on_the_path_the_noise_made():
+    raw, _ = offsets(0.2, noise_label="expert")
+    np.testing.assert_array_equal(raw, 0.0)  # the stored action is the expert's at every stored state ...
+    clean = run_expert_episode(ChunkedMetaWorldEnv(TASK, "fixed", seed=0), ScriptedExpert(TASK), seed=3)
+    noisy = run_expert_episode(ChunkedMetaWorldEnv(TASK, "fixed", seed=0), ScriptedExpert(TASK), seed=3,
+                               noise_std=0.2, noise_label="expert")
+    steps = min(clean.length, noisy.length)  # ... and those states are off the clean path
+    assert np.abs(noisy.states[1:steps] - clean.states[1:steps]).max() > 1e-3
+
+
+def test_an_unknown_noise_label_is_refused():
+    with pytest.raises(MidasError, match="label is 'both'"):
+        collect_demonstrations(ChunkedMetaWorldEnv(TASK, "fixed", seed=0), 1, seed=0, noise_std=0.1, noise_label="both")
 
 
 def test_a_negative_noise_std_is_refused():

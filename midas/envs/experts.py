@@ -40,16 +40,24 @@ def episode_seed(seed: int, attempt: int) -> int:
     return int(np.random.SeedSequence([seed, attempt]).generate_state(1)[0])
 
 
+NOISE_LABELS = ("executed", "expert")
+
+
 def run_expert_episode(env: ChunkedMetaWorldEnv, expert: ScriptedExpert, seed: int,
-                       noise_std: float = 0.0) -> Episode:
+                       noise_std: float = 0.0, noise_label: str = "executed") -> Episode:
     """Reset ``env`` with ``seed`` and run the expert closed-loop, primitive step by primitive step, to success or the limit.
 
     The expert reacts at every step (it is a feedback controller); the chunked MDP view of the episode is built later
     from the stored per-step data (``midas.data.replay.episode_to_chunks``). With ``noise_std`` > 0, a Gaussian offset
     of that std per action value, drawn anew every chunk length of primitive steps and held in between, is added to
-    the expert's action (clipped to the box), and the noisy action is what is executed and stored: the expert
-    corrects the drift at the next steps, so the demonstrations show many chunks per state, as a human's would.
+    the expert's action (clipped to the box) and executed. ``noise_label`` says which action is stored: "executed",
+    the noisy one, so that the demonstrations show many chunks per state, as a human's would (the generalist's
+    pretraining data); or "expert", the expert's own action at the state the noise led to, so that the demonstration
+    shows the correction back to the task off its clean path (recovery demonstrations, as in DART, Laskey et al. 2017).
+    With "expert", a stored transition's next state is the one the executed (noisy) action reached.
     """
+    if noise_label not in NOISE_LABELS:
+        raise MidasError(f"The expert noise's label is {noise_label!r}: expected one of {', '.join(NOISE_LABELS)}.")
     obs, info = env.reset(seed=seed)
     if hasattr(expert, "start"):  # a stateful script (LIBERO) starts over on the new scene
         expert.start()
@@ -57,15 +65,15 @@ def run_expert_episode(env: ChunkedMetaWorldEnv, expert: ScriptedExpert, seed: i
     state = obs["state"]
     noise_rng = np.random.default_rng([seed, 1])
     while env.steps < env.config.max_episode_steps:
-        action = expert.act(state)
+        action = executed = expert.act(state)
         if noise_std > 0:  # the first step (0) always draws, so the offset exists before it is used
             if env.steps % env.config.chunk_size == 0:
                 offset = noise_rng.normal(0.0, noise_std, env.spec.action_dim)
-            action = np.clip(action + offset, -1.0, 1.0)
-        next_state, success = env.step_primitive(action)
+            executed = np.clip(action + offset, -1.0, 1.0)
+        next_state, success = env.step_primitive(executed)
         state = next_state.astype(np.float32)
         states.append(state)
-        actions.append(action.astype(np.float32))
+        actions.append((executed if noise_label == "executed" else action).astype(np.float32))
         successes.append(success)
         if success:
             break
@@ -90,19 +98,19 @@ class CollectionResult:
 
 
 def iter_expert_episodes(env: ChunkedMetaWorldEnv, seed: int, max_attempts: int,
-                         noise_std: float = 0.0) -> Iterator[Episode]:
+                         noise_std: float = 0.0, noise_label: str = "executed") -> Iterator[Episode]:
     """Expert episodes with per-attempt seeds, successful or not."""
     expert = make_expert(env)
     for attempt in range(max_attempts):
-        yield run_expert_episode(env, expert, episode_seed(seed, attempt), noise_std)
+        yield run_expert_episode(env, expert, episode_seed(seed, attempt), noise_std, noise_label)
 
 
 def collect_demonstrations(
     env: ChunkedMetaWorldEnv, num: int, seed: int, max_attempts: int | None = None, progress=None,
-    noise_std: float = 0.0,
+    noise_std: float = 0.0, noise_label: str = "executed",
 ) -> CollectionResult:
     """Collect ``num`` successful expert episodes, discarding failures, within ``max_attempts`` tries (default 10 num);
-    ``noise_std``: the held action noise of :func:`run_expert_episode`."""
+    ``noise_std`` and ``noise_label``: the held action noise of :func:`run_expert_episode` and the action stored."""
     if num <= 0:
         raise MidasError(f"Number of demonstrations is {num}: expected a positive integer.")
     if not noise_std >= 0:
@@ -110,7 +118,7 @@ def collect_demonstrations(
     max_attempts = max_attempts if max_attempts is not None else 10 * num
     kept: list[Episode] = []
     attempts = 0
-    for episode in iter_expert_episodes(env, seed, max_attempts, noise_std):
+    for episode in iter_expert_episodes(env, seed, max_attempts, noise_std, noise_label):
         stop.check()  # a safe point (midas.stop): demonstrations cut short are not written
         attempts += 1
         if episode.success:
