@@ -14,23 +14,26 @@ from midas.policies.generalist.pretrain import collect_task_demos
 TASK, C = "door-unlock", 10
 
 
-def offsets(noise_std, noise_label="executed"):
+def expert_episode(noise_std=0.0, noise_label="executed"):
+    return run_expert_episode(ChunkedMetaWorldEnv(TASK, "fixed", seed=0), ScriptedExpert(TASK), seed=3,
+                              noise_std=noise_std, noise_label=noise_label)
+
+
+def offsets(episode):
     """(stored action - the clean expert action at the stored state, whether the noisy action was clipped)."""
-    expert = ScriptedExpert(TASK)
-    episode = run_expert_episode(ChunkedMetaWorldEnv(TASK, "fixed", seed=0), expert, seed=3, noise_std=noise_std,
-                                 noise_label=noise_label)
+    expert = ScriptedExpert(TASK)  # Meta-World's scripted policies are stateless
     clean = np.stack([expert.act(s) for s in episode.states[:-1]])
     raw = episode.actions - clean
     return raw, np.abs(episode.actions) >= 1.0 - 1e-6
 
 
 def test_without_noise_the_stored_actions_are_the_experts():
-    raw, _ = offsets(0.0)
+    raw, _ = offsets(expert_episode())
     np.testing.assert_array_equal(raw, 0.0)
 
 
 def test_the_noise_is_held_for_a_chunk_and_drawn_anew_at_the_next():
-    raw, clipped = offsets(0.2)
+    raw, clipped = offsets(expert_episode(0.2))
     assert len(raw) > 2 * C
     for start in (0, C):  # within a chunk, every unclipped value carries the chunk's one offset
         window, free = raw[start:start + C], ~clipped[start:start + C]
@@ -43,11 +46,9 @@ def test_the_noise_is_held_for_a_chunk_and_drawn_anew_at_the_next():
 
 
 def test_recovery_demos_store_the_experts_action_on_the_path_the_noise_made():
-    raw, _ = offsets(0.2, noise_label="expert")
+    noisy, clean = expert_episode(0.2, noise_label="expert"), expert_episode()
+    raw, _ = offsets(noisy)
     np.testing.assert_array_equal(raw, 0.0)  # the stored action is the expert's at every stored state ...
-    clean = run_expert_episode(ChunkedMetaWorldEnv(TASK, "fixed", seed=0), ScriptedExpert(TASK), seed=3)
-    noisy = run_expert_episode(ChunkedMetaWorldEnv(TASK, "fixed", seed=0), ScriptedExpert(TASK), seed=3,
-                               noise_std=0.2, noise_label="expert")
     steps = min(clean.length, noisy.length)  # ... and those states are off the clean path
     assert np.abs(noisy.states[1:steps] - clean.states[1:steps]).max() > 1e-3
 
