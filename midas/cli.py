@@ -598,9 +598,11 @@ def cmd_eval(args: EvalArgs) -> int:
     into_run = args.json is not None and is_run_folder(Path(args.json).parent)
     with run_lock(Path(args.json).parent, "eval") if into_run else contextlib.nullcontext():
         result = evaluate(policy, task.name, args.episodes, args.reset, args.seed, env_config,
-                          instruction=args.instruction, num_envs=args.num_envs, quiet=args.quiet)
+                          instruction=args.instruction, num_envs=args.num_envs, quiet=args.quiet,
+                          execute_steps=args.execute)
         data = result.to_dict() | {"policy": args.policy or shipped_reference(family.name),
                                    "max_steps": args.max_steps, "num_envs": args.num_envs,
+                                   "execute_steps": args.execute or policy.chunk_size,
                                    "provenance": finish(args.provenance)}
         if args.json:
             atomic_write_json(Path(args.json), data)

@@ -199,6 +199,9 @@ class EvalArgs(RecordsProvenance, Quiet, Command):
     """primitive-step limit of an episode"""
     num_envs: int = 10
     """environment copies run in lockstep"""
+    execute: int | None = None
+    """actions of each sampled chunk executed before the policy is queried again (a receding-horizon diagnostic;
+    default: the whole chunk, the chunked MDP's)"""
     json: str | None = None
     """write the results here as JSON"""
 

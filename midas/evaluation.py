@@ -3,13 +3,17 @@
 Episodes run in lockstep over a few environment copies so that the policy samples one batch per chunk. Episode ``i``
 resets with seed ``episode_seed(seed, i)`` and draws its flow noise from its own generator seeded the same way, so the
 results do not depend on how many copies run at once.
+
+With ``execute_steps`` set, only the first that many actions of each sampled chunk are executed before the policy is
+queried again (a receding horizon, as Diffusion Policy's action horizon): a diagnostic of closed-loop reactivity for a
+policy trained on whole chunks. The chunked MDP of training is unchanged.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -59,11 +63,13 @@ class EvalResult:
 
 def evaluate(policy, task: str, episodes: int = 50, reset: Any = "full", seed: int = 0,
              env_config: EnvConfig | None = None, instruction: str | None = None, num_envs: int = 10,
-             quiet: bool = False, record: list[Episode] | None = None) -> EvalResult:
+             quiet: bool = False, record: list[Episode] | None = None,
+             execute_steps: int | None = None) -> EvalResult:
     """Run ``episodes`` episodes of ``policy`` (anything with ``sample(obs, noise)``) on ``task`` of the family
     ``env_config`` names, from ``reset`` (one of the family's reset distributions, or its spec).
 
     With ``record`` given, every episode is appended to it as an :class:`Episode` (source "rollout"), in episode order.
+    With ``execute_steps`` given (1 to the chunk size), each sampled chunk is cut to its first ``execute_steps`` actions.
     """
     env_config = env_config or EnvConfig()
     family = get_family(env_config)
@@ -77,6 +83,12 @@ def evaluate(policy, task: str, episodes: int = 50, reset: Any = "full", seed: i
     if tuple(policy.noise_shape) != chunk_shape:
         raise MidasError(f"The policy makes chunks of shape {tuple(policy.noise_shape)}: expected {chunk_shape} for"
                          " this environment.")
+    executed = chunk_shape[0] if execute_steps is None else execute_steps
+    if not 1 <= executed <= chunk_shape[0]:
+        raise MidasError(f"Executed actions per chunk is {execute_steps}: expected an integer from 1 to the chunk size"
+                         f" {chunk_shape[0]}.")
+    if executed != chunk_shape[0]:
+        env_config = replace(env_config, chunk_size=executed)  # the environment steps the cut chunk as its own
     started = time.time()
     envs = [make_env(spec.name, reset, env_config, instruction=instruction, seed=seed)
             for _ in range(min(num_envs, episodes))]
@@ -107,7 +119,7 @@ def evaluate(policy, task: str, episodes: int = 50, reset: Any = "full", seed: i
                    "instruction": [slots[k]["obs"]["instruction"] for k in active]}
             noise = torch.stack([torch.randn(policy.noise_shape, generator=slots[k]["noise"]) for k in active])
             chunks = policy.sample(obs, noise).detach().cpu().numpy()
-            for k, chunk in zip(active, chunks):
+            for k, chunk in zip(active, chunks[:, :executed]):
                 next_obs, _, terminated, truncated, info = envs[k].step_chunk(chunk)
                 slots[k]["obs"] = next_obs
                 if record is not None:

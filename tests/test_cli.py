@@ -104,7 +104,12 @@ def test_bc_and_eval_end_to_end(tmp_path, tiny_base, capsys):
     assert "door-unlock: success" in capsys.readouterr().out
     # each writes the provenance of the command that made it: its exact command line, start and end
     assert data["provenance"]["command"].startswith("midas eval --policy ") and data["provenance"]["finished"]
-    assert data["max_steps"] == 20 and data["policy"] == str(run)
+    assert data["max_steps"] == 20 and data["policy"] == str(run) and data["execute_steps"] == 10
+    # a receding horizon: 3 of each chunk's 10 actions executed, the setting kept in the JSON
+    assert main(["eval", "--policy", str(run), "--task", "door-unlock", "--episodes", "1", "--reset", "fixed",
+                 "--max-steps", "7", "--execute", "3", "--json", str(result), "--quiet"]) == 0
+    data = json.loads(result.read_text())
+    assert data["execute_steps"] == 3 and data["lengths"] == [7]
     meta = json.loads((run / "policy" / "config.json").read_text())
     assert meta["provenance"]["command"].startswith("midas bc --task door-unlock")
 

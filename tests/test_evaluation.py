@@ -74,3 +74,31 @@ def test_recorded_rollouts_are_the_evaluated_episodes(door_unlock_demo):
     evaluate(StillPolicy(), "door-unlock", episodes=3, reset="fixed", num_envs=2, quiet=True, record=still,
              env_config=EnvConfig(max_episode_steps=30))
     assert [ep.length for ep in still] == [30, 30, 30] and not any(ep.success for ep in still)
+
+
+class CountingPolicy(StillPolicy):
+    """Stands still and counts the chunks it is asked for."""
+
+    def __init__(self):
+        self.batches = 0
+
+    def sample(self, obs, noise=None):
+        self.batches += 1
+        return super().sample(obs, noise)
+
+
+def test_executing_part_of_each_chunk_queries_the_policy_more_often(door_unlock_demo):
+    config = EnvConfig(max_episode_steps=30)
+    whole, cut = CountingPolicy(), CountingPolicy()
+    evaluate(whole, "door-unlock", episodes=1, reset="fixed", quiet=True, env_config=config)
+    result = evaluate(cut, "door-unlock", episodes=1, reset="fixed", quiet=True, env_config=config, execute_steps=4)
+    assert (whole.batches, cut.batches) == (3, 8) and result.lengths == [30]  # 30 steps: 10 + 10 + 10; 4 x 7 + 2
+    # the replayed expert still succeeds when only 10 of each chunk are executed; cut to 5 its chunks would skip
+    # half of the recorded actions, so it must fail where the whole chunk succeeds
+    assert evaluate(ReplayPolicy(door_unlock_demo.actions), "door-unlock", episodes=1, reset="fixed", quiet=True,
+                    execute_steps=10).success_rate == 1.0
+    assert evaluate(ReplayPolicy(door_unlock_demo.actions), "door-unlock", episodes=1, reset="fixed", quiet=True,
+                    execute_steps=5).success_rate == 0.0
+    for bad in (0, 11):
+        with pytest.raises(MidasError, match="Executed actions per chunk"):
+            evaluate(StillPolicy(), "door-unlock", episodes=1, execute_steps=bad)
