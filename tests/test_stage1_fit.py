@@ -1,22 +1,12 @@
 """benchmarks/stage1_fit.py's per-phase split: each demonstration's windows in equal time parts, averaged per demo."""
 
-import importlib.util
-from pathlib import Path
-
 import torch
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "stage1_fit.py"
-
-
-def load_script():
-    spec = importlib.util.spec_from_file_location("stage1_fit", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from tests.fixtures import load_benchmark
 
 
 def test_phase_errors_average_within_each_demo_then_over_demos():
-    fit = load_script()
+    fit = load_benchmark("stage1_fit")
     # demo 0: 4 windows, error 1 in its first half and 3 in its second; demo 1: 2 windows, error 5 then 7
     error = torch.tensor([1.0, 1.0, 3.0, 3.0, 5.0, 7.0])[:, None, None].expand(6, 2, 3)
     phases = fit.phase_errors(error, [4, 2], 2)
