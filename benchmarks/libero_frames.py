@@ -39,7 +39,8 @@ def scene_frame(task: str) -> dict:
         starts = {name: start for name, start, _ in env.spec.parts}
         z = [state[starts[key] + 2] for key in env.layout if key.startswith("object_")]  # filled slots only
         return {"task": task, "instruction": env.instruction, "base": base.round(4).tolist(),
-                "gripper_world": state[0:3].round(4).tolist(), "gripper_from_base": (state[0:3] - base).round(4).tolist(),
+                "gripper_world": state[0:3].round(4).tolist(),
+                "gripper_from_base": (state[0:3] - base).round(4).tolist(),
                 "object_z_from_base": [round(min(z) - base[2], 4), round(max(z) - base[2], 4)]}
     finally:
         env.close()
