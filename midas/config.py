@@ -129,6 +129,13 @@ class StageIConfig:
     """LoRA scaling alpha (Stage I table: 32)."""
     lora_dropout: float = 0.0
     """Not stated in the paper; 0 (OpenPI's LoRA default)."""
+    state_recenter_sd: float = 0.0
+    """Not in the paper: re-centre the generalist's state normalisation on the demonstrations for every state value
+    whose mean over the demonstrations lies more than this many pretraining standard deviations from the pretraining
+    mean (its std is kept; 0 keeps the pretraining normalisation). A value that hardly varied in pretraining has its
+    std at the 1e-2 floor, so a new task can put it 100 std away, where it swamps its token: the frozen input
+    projection and the LayerNorm after it then erase the rest of that token, such as an object's position
+    (results/libero/normalization/README.md)."""
     train: FlowTrainConfig = field(default_factory=FlowTrainConfig)
 
 
@@ -637,6 +644,7 @@ FIELD_RANGES: dict[str, tuple[Callable[[Any], bool], str]] = {
     **dict.fromkeys(("grad_clip", "actor_init_std", "lora_alpha"), (lambda value: value > 0, "a value > 0")),
     **dict.fromkeys(("weight_decay", "parl_step_size", "penalty_weight", "success_bc_weight", "expert_noise_std"),
                     (_at_least(0), "a value >= 0")),
+    "state_recenter_sd": (_at_least(0), "a number of standard deviations >= 0 (0 turns it off)"),
     **dict.fromkeys(("warmup_env_steps", "warmup_steps", "warmup_updates", "online_env_steps", "parl_steps",
                      "collect_env_steps", "critic_updates_per_step", "actor_updates_per_step", "updates_per_step",
                      "actor_start_env_steps", "success_min_size", "ratio_decay_steps", "decay_steps"),

@@ -77,3 +77,61 @@ def test_stage1_refuses_another_base(tiny_base, door_unlock_demo, tmp_path):
     other.save(tmp_path / "other")
     with pytest.raises(MidasError, match="not the one"):
         load_stage1(tmp_path / "bc/policy", base_override=tmp_path / "other")
+
+
+def test_recentering_moves_only_the_values_far_from_the_pretraining_mean(tiny_base):
+    policy = GeneralistPolicy.load(tiny_base)
+    mean, std = policy.state_mean.clone(), policy.state_std.clone()
+    states = mean + std * torch.randn(50, len(mean)) * 0.1  # every value near its pretraining mean ...
+    states[:, 3] = mean[3] + 7 * std[3]  # ... but these two, 7 and -4 std off
+    states[:, 5] = mean[5] - 4 * std[5]
+    moved = policy.recenter_state_normalization(states, max_sd=3.0)
+    assert moved == [3, 5]
+    torch.testing.assert_close(policy.state_mean[[3, 5]], states[:, [3, 5]].mean(dim=0))
+    keep = [i for i in range(len(mean)) if i not in (3, 5)]
+    torch.testing.assert_close(policy.state_mean[keep], mean[keep], rtol=0, atol=0)
+    torch.testing.assert_close(policy.state_std, std, rtol=0, atol=0)
+
+
+def test_stage1_recentred_normalisation_is_saved_and_loaded(tiny_base, door_unlock_demo, tmp_path):
+    import dataclasses
+
+    base = GeneralistPolicy.load(tiny_base)
+    far = ((torch.from_numpy(door_unlock_demo.states).mean(dim=0) - base.state_mean) / base.state_std).abs()
+    threshold = 0.5  # some of the demonstration's values lie further out than this (the tiny base: mean 0, std 1)
+    config = dataclasses.replace(TINY, state_recenter_sd=threshold)
+    policy = train_stage1(tiny_base, [door_unlock_demo], config, tmp_path / "bc", seed=0, quiet=True)
+    meta = json.loads((tmp_path / "bc/policy/config.json").read_text())
+    assert meta["recentered_state_values"] == (far > threshold).nonzero().flatten().tolist()
+    assert meta["recentered_state_values"] and not torch.equal(policy.state_mean, base.state_mean)
+    loaded = load_stage1(tmp_path / "bc/policy")
+    torch.testing.assert_close(loaded.state_mean, policy.state_mean, rtol=0, atol=0)
+    obs, noise = obs_of(door_unlock_demo), torch.randn(6, 10, 4)
+    torch.testing.assert_close(loaded.sample(obs, noise), policy.sample(obs, noise), rtol=0, atol=0)
+    # off (the presets' default), the saved normalisation is the base's
+    plain = train_stage1(tiny_base, [door_unlock_demo], TINY, tmp_path / "plain", seed=0, quiet=True)
+    assert json.loads((tmp_path / "plain/policy/config.json").read_text())["recentered_state_values"] == []
+    torch.testing.assert_close(load_stage1(tmp_path / "plain/policy").state_mean, base.state_mean, rtol=0, atol=0)
+    assert torch.equal(plain.state_mean, base.state_mean)
+
+
+def test_stage1_policy_without_a_saved_normalisation_keeps_the_base_one(tiny_base, door_unlock_demo, tmp_path):
+    from safetensors.torch import load_file, save_file
+
+    from midas.policies.folders import WEIGHTS_SHA256
+    from midas.policies.stage1_policy import ADAPTER_FILE
+
+    train_stage1(tiny_base, [door_unlock_demo], TINY, tmp_path / "bc", seed=0, quiet=True)
+    adapter = tmp_path / "bc/policy" / ADAPTER_FILE
+    tensors = load_file(str(adapter))
+    save_file({k: v for k, v in tensors.items() if not k.startswith("norm.")}, str(adapter))  # as written before
+    meta_file = tmp_path / "bc/policy/config.json"
+    meta = json.loads(meta_file.read_text())
+    del meta[WEIGHTS_SHA256]  # the recorded hash no longer matches the edited file
+    meta_file.write_text(json.dumps(meta))
+    base = GeneralistPolicy.load(tiny_base)
+    torch.testing.assert_close(load_stage1(tmp_path / "bc/policy").state_mean, base.state_mean, rtol=0, atol=0)
+    tensors["norm.state_mean"] = tensors["norm.state_mean"][:3]
+    save_file(tensors, str(adapter))
+    with pytest.raises(MidasError, match="state normalisation"):
+        load_stage1(tmp_path / "bc/policy")

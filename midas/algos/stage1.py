@@ -39,6 +39,8 @@ def train_stage1(base_path: Path | None, episodes: list[Episode], config: StageI
     torch.manual_seed(seed)
     add_lora(policy, config)
     data = ChunkDataset.from_episodes(episodes, policy.chunk_size)
+    recentered = (policy.recenter_state_normalization(torch.from_numpy(data.states), config.state_recenter_sd)
+                  if config.state_recenter_sd > 0 else [])
     trainer = FlowTrainer(policy, data, config.train, out / "train", seed, tensorboard)
     trainer.train(desc=f"stage I {','.join(tasks)}", quiet=quiet)
     trainer.use_final_weights()
@@ -46,7 +48,8 @@ def train_stage1(base_path: Path | None, episodes: list[Episode], config: StageI
             "base": shipped_reference(family) if base_path is None else str(base_path),
             "base_sha256": file_sha256(base_folder / "model.safetensors"),
             "stage1": dataclasses.asdict(config), "tasks": tasks, "demonstrations": len(episodes),
-            "demo_seeds": [ep.seed for ep in episodes], "seed": seed, "steps": trainer.step,
+            "demo_seeds": [ep.seed for ep in episodes], "recentered_state_values": recentered,
+            "seed": seed, "steps": trainer.step,
             "train_seconds": round(trainer.seconds, 1), "provenance": finish(provenance)}
     save_stage1_policy(policy, meta, out / "policy")
     plot_loss(out / "train", out / "loss.png", f"Stage I on {len(episodes)} demo(s) of {', '.join(tasks)}")

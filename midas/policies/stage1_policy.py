@@ -29,6 +29,7 @@ from midas.policies.generalist.model import MAX_SIZE, GeneralistPolicy
 
 FORMAT_VERSION = 1
 ADAPTER_FILE = "adapter.safetensors"
+NORMALIZATION = ("state_mean", "state_std")  # buffers of the generalist saved with the adapters
 
 
 def file_sha256(path: Path) -> str:
@@ -55,8 +56,10 @@ def head_parameters(policy: torch.nn.Module, name: str) -> list[torch.nn.Paramet
 
 
 def trainable_state(policy: GeneralistPolicy) -> dict[str, torch.Tensor]:
-    """The LoRA weights (peft's names) and the head's full weights."""
+    """The LoRA weights (peft's names), the head's full weights and the state normalisation (which Stage I's
+    ``state_recenter_sd`` may move off the base's)."""
     tensors = {f"lora.{k}": v for k, v in get_peft_model_state_dict(policy).items()}
+    tensors.update({f"norm.{name}": getattr(policy, name) for name in NORMALIZATION})
     for name in policy.head_modules():
         target = getattr(policy, name)
         items = {"": target} if isinstance(target, torch.nn.Parameter) else dict(target.state_dict())
@@ -118,6 +121,13 @@ def load_stage1(folder: str | Path, base_override: str | Path | None = None) -> 
                          f" ({reason(error, 120)}).") from None
     if getattr(result, "unexpected_keys", None):
         raise MidasError(f"Adapters in {str(folder)!r} do not fit the base model ({result.unexpected_keys[:3]}).")
+    for name in NORMALIZATION:  # absent from folders written before it was saved: the base's then
+        saved = tensors.get(f"norm.{name}")
+        if saved is not None:
+            if saved.shape != getattr(policy, name).shape:
+                raise MidasError(f"The state normalisation in {str(folder / ADAPTER_FILE)!r} has shape"
+                                 f" {tuple(saved.shape)}: expected {tuple(getattr(policy, name).shape)}, the base's.")
+            getattr(policy, name).copy_(saved)
     expected = {k for k in trainable_state(policy) if k.startswith("head.")}
     head = {k: v for k, v in tensors.items() if k.startswith("head.")}
     if set(head) != expected:

@@ -240,6 +240,15 @@ class GeneralistPolicy(nn.Module):
         self.state_mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
         self.state_std.copy_(torch.as_tensor(std, dtype=torch.float32).clamp_min(1e-2))
 
+    def recenter_state_normalization(self, states: torch.Tensor, max_sd: float) -> list[int]:
+        """Move the normalisation's mean to the mean of ``states`` [N, S] for every state value whose mean there lies
+        more than ``max_sd`` of its standard deviations away (Stage I's ``state_recenter_sd``); the stds stay.
+        Returns the indices of the values moved."""
+        mean = torch.as_tensor(states, dtype=torch.float32).mean(dim=0)
+        far = ((mean - self.state_mean) / self.state_std).abs() > max_sd
+        self.state_mean.copy_(torch.where(far, mean, self.state_mean))
+        return far.nonzero().flatten().tolist()
+
     def _check_obs(self, obs: dict[str, Any]) -> torch.Tensor:
         state = torch.as_tensor(obs["state"], dtype=torch.float32)
         if state.ndim != 2 or state.shape[1] != self.config.state_dim:
