@@ -1,0 +1,117 @@
+"""How a generalist's state normalisation treats a task's demonstrations, and what that does to its view of objects.
+
+For each state token: the largest and the mean |z| of the demonstrations' frames under the policy's normalisation
+(z = (state - mean) / std, the std floored at 1e-2 when the generalist was pretrained). For each object slot: how far
+the head's context moves when that object alone moves by --shift metres along x or y, relative to the context's norm
+(averaged over the frames); a policy can only act on an object's position as far as its context moves with it. Both
+are reported with the normalisation as loaded and, with --recenter-sd SD, after Stage I's re-centring
+(``stage1.state_recenter_sd=SD``). No simulator; seconds on a CPU.
+
+Run:  python benchmarks/state_normalization.py --demos DIR [--policy FOLDER] [--recenter-sd 3] [--shift 0.05]
+      [--json F] [--table F]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from midas.data.episodes import read_episodes
+from midas.envs.registry import tasks_family
+from midas.errors import MidasError
+from midas.io import atomic_write_json, atomic_write_text
+from midas.policies.folders import default_generalist
+from midas.policies.loading import load_policy
+from midas.provenance import capture, finish
+
+
+def object_slots(policy) -> list[tuple[str, int]]:
+    """(token name, index of its x value) of each object token: its first three values are a position."""
+    return [(name, lo) for name, lo, _ in policy.config.state_tokens
+            if name.startswith("object") and not name.endswith("_prev")]
+
+
+@torch.no_grad()
+def context_shift(policy, states: torch.Tensor, instructions: list[str], index: int, shift: float) -> float:
+    """Mean over the frames of ||c(s + shift e_index) - c(s)|| / ||c(s)||, c the head's context."""
+    def context(s: torch.Tensor) -> torch.Tensor:
+        return policy.head_context(policy.tokens({"state": s, "instruction": instructions}))
+
+    moved = states.clone()
+    moved[:, index] += shift
+    reference = context(states)
+    return float(((context(moved) - reference).norm(dim=1) / reference.norm(dim=1)).mean())
+
+
+def report(policy, states: torch.Tensor, instructions: list[str], shift: float) -> dict:
+    """The normalised values per token and the context's shift per object slot, under ``policy``'s normalisation."""
+    z = ((states - policy.state_mean) / policy.state_std).abs()
+    tokens = {name: {"max_abs_z": round(float(z[:, lo:hi].max()), 2), "mean_abs_z": round(float(z[:, lo:hi].mean()), 2)}
+              for name, lo, hi in policy.config.state_tokens}
+    slots = {name: {axis: round(context_shift(policy, states, instructions, x + k, shift), 4)
+                    for k, axis in enumerate("xy")} for name, x in object_slots(policy)}
+    return {"tokens": tokens, "context_shift": slots}
+
+
+def table(results: dict[str, dict], shift: float) -> str:
+    names = list(next(iter(results.values()))["tokens"])
+    heads = list(results)
+    lines = ["| token | " + " | ".join(f"max / mean abs z, {h}" for h in heads) + " | "
+             + " | ".join(f"context shift for {shift * 100:g} cm in x / y, {h}" for h in heads) + " |",
+             "|---" * (1 + 2 * len(heads)) + "|"]
+    for name in names:
+        zs = [f"{r['tokens'][name]['max_abs_z']:.1f} / {r['tokens'][name]['mean_abs_z']:.2f}" for r in results.values()]
+        shifts = [f"{r['context_shift'][name]['x']:.4f} / {r['context_shift'][name]['y']:.4f}"
+                  if name in r["context_shift"] else "" for r in results.values()]
+        lines.append(f"| {name} | " + " | ".join(zs) + " | " + " | ".join(shifts) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def measure() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--demos", required=True, help="a midas dataset folder (the task's demonstrations)")
+    parser.add_argument("--policy", help="a generalist or Stage I policy folder (default: the shipped generalist of"
+                                         " the demonstrations' family)")
+    parser.add_argument("--recenter-sd", type=float, default=0.0,
+                        help="also report after stage1.state_recenter_sd=SD's re-centring (0: only as loaded)")
+    parser.add_argument("--shift", type=float, default=0.05, help="how far each object is moved, in metres")
+    parser.add_argument("--json", help="write the report and the provenance here")
+    parser.add_argument("--table", help="write the markdown table here")
+    args = parser.parse_args()
+    provenance = capture() | {"command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]])}
+    episodes = read_episodes(args.demos)
+    folder = args.policy or default_generalist(tasks_family(sorted({ep.task for ep in episodes})).name)
+    policy = load_policy(folder)
+    if not hasattr(policy, "recenter_state_normalization"):
+        raise MidasError(f"{str(folder)!r} is not a generalist or Stage I policy: expected one with a state"
+                         " normalisation.")
+    states = torch.from_numpy(np.concatenate([ep.states for ep in episodes]))
+    instructions = [ep.instruction for ep in episodes for _ in range(len(ep.states))]
+    results = {"as loaded": report(policy, states, instructions, args.shift)}
+    recentered: list[int] = []
+    if args.recenter_sd > 0:
+        recentered = policy.recenter_state_normalization(states, args.recenter_sd)
+        results[f"re-centred at {args.recenter_sd:g} sd"] = report(policy, states, instructions, args.shift)
+    text = table(results, args.shift)
+    print(text + (f"re-centred state values: {recentered}\n" if args.recenter_sd > 0 else ""))
+    if args.json:
+        atomic_write_json(Path(args.json), {"policy": str(folder), "frames": len(states), "shift_m": args.shift,
+                                            "recentered_state_values": recentered, "results": results,
+                                            "provenance": finish(provenance)})
+    if args.table:
+        atomic_write_text(Path(args.table), text)
+
+
+def main() -> None:
+    try:
+        measure()
+    except MidasError as error:
+        raise SystemExit(f"state_normalization: {error}") from None
+
+
+if __name__ == "__main__":
+    main()
