@@ -24,7 +24,7 @@ from midas.data.episodes import read_episodes
 from midas.envs.registry import tasks_family
 from midas.errors import MidasError
 from midas.io import atomic_write_json, atomic_write_text
-from midas.policies.folders import default_generalist
+from midas.policies.folders import default_generalist, folder_reference
 from midas.policies.loading import load_policy
 from midas.provenance import capture, finish
 
@@ -99,7 +99,7 @@ def measure() -> None:
     text = table(results, args.shift)
     print(text + (f"re-centred state values: {recentered}\n" if args.recenter_sd > 0 else ""))
     if args.json:
-        atomic_write_json(Path(args.json), {"policy": str(folder), "frames": len(states), "shift_m": args.shift,
+        atomic_write_json(Path(args.json), {"policy": folder_reference(Path(folder)) or str(folder), "frames": len(states), "shift_m": args.shift,
                                             "recentered_state_values": recentered, "results": results,
                                             "provenance": finish(provenance)})
     if args.table:
