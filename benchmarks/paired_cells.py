@@ -1,9 +1,10 @@
 """Compare one method's runs, gathered from several bench results folders (one per cell), with the methods of a
 reference bench (a Table 1), paired over the (task, seed) cells both have.
 
-Run:  python benchmarks/paired_cells.py CELLS_DIR --method midas --reference results/table1-defaults/results.json \
+Run:  python benchmarks/paired_cells.py CELLS_DIR [CELLS_DIR ...] --method midas --reference results/table1-defaults/results.json \
           [--label "MiDAS, chunk noise"] [--also OTHER_CELLS_DIR METHOD LABEL] [--out results/.../table.md]
-CELLS_DIR holds bench ``--out`` folders (each with a results.json); the method's runs in them are the new column.
+CELLS_DIR holds bench ``--out`` folders (each with a results.json); the method's runs in them (in all of them, when
+several are given) are the new column.
 ``--also`` adds another cells folder's runs of METHOD as one more reference column named LABEL. Each
 comparison prints n, the mean difference, its 95 % bootstrap interval and the sign-flip p-value (``midas.stats``).
 """
@@ -53,7 +54,7 @@ def average(success: dict[tuple[str, int], float], cells: dict[tuple[str, int], 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("cells", type=Path)
+    parser.add_argument("cells", type=Path, nargs="+")
     parser.add_argument("--method", default="midas")
     parser.add_argument("--reference", type=Path, required=True)
     parser.add_argument("--label", default=None, help="the new column's name (default: METHOD (new))")
@@ -61,7 +62,7 @@ def main() -> None:
                         help="another cells folder whose METHOD runs join the reference as column LABEL")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
-    new_runs = cell_runs(args.cells)
+    new_runs = [r for folder in args.cells for r in cell_runs(folder)]
     new = success_by_cell(new_runs, args.method)
     curves = {cell: [round(point) for point in curve]
               for cell, curve in curves_by_cell(new_runs, args.method).items()}

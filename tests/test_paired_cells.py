@@ -63,3 +63,16 @@ def test_also_adds_another_cells_folder_as_a_reference_column(tmp_path):
     assert "| cell | bc | held | new |" in text
     assert "| a s0 | 50 | 70 | **90** |" in text
     assert "| held | 1 | +20.0 |" in text
+
+
+def test_several_cells_folders_make_one_column(tmp_path):
+    for folder, cell, success in (("first", "a-s0", 0.9), ("second", "a-s1", 0.5)):
+        (tmp_path / folder / cell).mkdir(parents=True)
+        task, seed = cell.split("-s")
+        (tmp_path / folder / cell / "results.json").write_text(json.dumps({"runs": [run(task, int(seed), "midas", success)]}))
+    reference = tmp_path / "reference.json"
+    reference.write_text(json.dumps({"runs": [run("a", 0, "bc", 0.6), run("a", 1, "bc", 0.4)]}))
+    done = subprocess.run([sys.executable, str(SCRIPT), str(tmp_path / "first"), str(tmp_path / "second"),
+                           "--reference", str(reference), "--label", "new"], check=True, capture_output=True, text=True)
+    assert "| **average over the 2 cells** | 50.0 | **70.0** | |" in done.stdout
+    assert "| bc | 2 | +20.0 |" in done.stdout
