@@ -243,10 +243,8 @@ def cmd_bc(args: BcArgs) -> int:
         episodes = episodes[:args.num_demos]
     config = _config(args.preset, args.set, task.name)
     stage1 = dataclasses.replace(config.stage1, train=_override(config.stage1.train, steps=args.steps, peak_lr=args.lr))
-    if args.from_scratch:  # the generalist's architecture, whose state tokens are Meta-World's
-        scratch = GeneralistConfig()
-        check_fits("--from-scratch (the generalist's architecture)", scratch.state_dim,
-                   (scratch.chunk_size, scratch.action_dim), task.name, env_spec(config.env))
+    if args.from_scratch:  # the generalist's architecture with the state tokens of the task's family
+        scratch = GeneralistConfig.for_env(env_spec(config.env))
     else:
         base_path = base_or_default(args.base, task.name)
         base = check_base(base_path, task.name, kind=GENERALIST_TYPE).get("config", {})
@@ -266,7 +264,7 @@ def cmd_bc(args: BcArgs) -> int:
         _check_bc_folder(out, record)  # again under the lock: what another command may have written meanwhile
         atomic_write_json(out / "run.json", record)
         if args.from_scratch:
-            train_from_scratch(episodes, stage1, out, args.seed, quiet=args.quiet,
+            train_from_scratch(episodes, stage1, out, args.seed, model_config=scratch, quiet=args.quiet,
                                tensorboard=args.tensorboard)  # a generalist folder: no provenance
             print(f"From-scratch policy (K = {len(episodes)}) written to {out / 'policy'}")
         else:

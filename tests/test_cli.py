@@ -163,8 +163,6 @@ NO_LIBERO_GENERALIST = ("midas ships no generalist of the libero family yet (no 
     (["bc", "--task", "libero-10-0", "--demos", "{demos}", "--out", "{tmp}/out"], NO_LIBERO_GENERALIST),
     (["bc", "--task", "libero-10-0", "--demos", "{demos}", "--base", "{meta_world}", "--out", "{tmp}/out"],
      "--base {meta_world} " + GENERALIST_ON_LIBERO),
-    (["bc", "--task", "libero-10-0", "--demos", "{demos}", "--from-scratch", "--out", "{tmp}/out"],
-     "--from-scratch (the generalist's architecture) " + GENERALIST_ON_LIBERO),
     (["bc", "--task", "libero-10-0", "--demos", "{demos}", "--set", "env.family=metaworld", "--out", "{tmp}/out"],
      "env.family is 'metaworld' but 'libero-10-0' is a task of the 'libero' family"),
     (["eval", "--task", "libero-10-0", "--json", "{tmp}/out/eval.json"], NO_LIBERO_GENERALIST),
@@ -202,6 +200,20 @@ def test_libero_tasks_reach_every_command_and_a_meta_world_policy_is_refused(tmp
     assert message.format(folder=str(absent), flag=flag, meta_world=meta_world) in err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "out").exists() and not absent.exists()
+
+
+def test_from_scratch_takes_the_state_tokens_of_the_tasks_family(tmp_path, libero_demos):
+    """--from-scratch on LIBERO demonstrations builds the generalist's architecture for LIBERO's 114-d state and
+    7-d actions (its state tokens, its instruction embedding from the shipped LIBERO generalist's cache)."""
+    from midas.policies import GeneralistPolicy
+
+    out = tmp_path / "scratch"
+    assert main(["bc", "--task", "libero-10-0", "--demos", str(libero_demos), "--from-scratch", "--steps", "3",
+                 "--out", str(out), "--quiet"]) == 0
+    policy = GeneralistPolicy.load(out / "policy")
+    assert policy.config.state_dim == 114 and policy.noise_shape == (10, 7)
+    assert [name for name, _, _ in policy.config.state_tokens][:5] == ["eef_pos", "eef_rot6d", "gripper",
+                                                                      "arm_joints", "object_0"]
 
 
 @pytest.fixture(scope="module")

@@ -18,7 +18,8 @@ from midas.config import StageIConfig
 from midas.data.episodes import Episode
 from midas.flow_training import ChunkDataset, FlowTrainer, plot_loss
 from midas.envs.registry import tasks_family
-from midas.policies.folders import DEFAULT_GENERALIST, STAGE1_TYPE, default_generalist, shipped_reference
+from midas.policies.folders import (DEFAULT_GENERALIST, SHIPPED_GENERALISTS, STAGE1_TYPE, default_generalist,
+                                    shipped_reference)
 from midas.policies.generalist.model import GeneralistConfig, GeneralistPolicy
 from midas.policies.language import InstructionEncoder
 from midas.policies.stage1_policy import (FORMAT_VERSION, add_lora, file_sha256, head_parameters,
@@ -73,11 +74,12 @@ def train_from_scratch(episodes: list[Episode], config: StageIConfig, out: str |
     """The comparison of the issue: the generalist's architecture, randomly initialised, trained fully on ``episodes``.
 
     Same loss, optimiser, schedule and steps as Stage I; state normalisation from the demonstrations; the instruction
-    embeddings are taken from the shipped checkpoint's cache, so no language model is loaded.
+    embeddings are taken from the cache of the family's shipped generalist, so no language model is loaded.
     """
     out = Path(out)
     torch.manual_seed(seed)
-    cache = GeneralistPolicy.load(DEFAULT_GENERALIST).encoder.cache if DEFAULT_GENERALIST.exists() else None
+    shipped = SHIPPED_GENERALISTS.get(tasks_family(sorted({ep.task for ep in episodes})).name, DEFAULT_GENERALIST)
+    cache = GeneralistPolicy.load(shipped).encoder.cache if (shipped / "config.json").exists() else None
     policy = GeneralistPolicy(model_config or GeneralistConfig(), InstructionEncoder(cache))
     data = ChunkDataset.from_episodes(episodes, policy.chunk_size)
     policy.set_state_normalization(*map(torch.from_numpy, data.state_statistics()))
