@@ -5,7 +5,7 @@ The folder holds only what changed, on top of its base checkpoint::
 
     config.json           type midas-stage1, the base checkpoint (path and SHA-256), LoRA and training settings,
                           the provenance (commit, command, times, load) of the command that wrote it
-    adapter.safetensors   LoRA weights and the action head
+    adapter.safetensors   LoRA weights, the action head and the state normalisation
 
 ``load_stage1`` is the registry's loader of the type (``midas.policies.loading``).
 """
