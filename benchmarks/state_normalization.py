@@ -71,7 +71,7 @@ def table(results: dict[str, dict], shift: float) -> str:
     return "\n".join(lines) + "\n"
 
 
-def measure() -> None:
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--demos", required=True, help="a midas dataset folder (the task's demonstrations)")
     parser.add_argument("--policy", help="a generalist or Stage I policy folder (default: the shipped generalist of"
@@ -81,10 +81,14 @@ def measure() -> None:
     parser.add_argument("--shift", type=float, default=0.05, help="how far each object is moved, in metres")
     parser.add_argument("--json", help="write the report and the provenance here")
     parser.add_argument("--table", help="write the markdown table here")
-    args = parser.parse_args()
+    return parser.parse_args(argv)
+
+
+def measure(args: argparse.Namespace) -> tuple[str, dict]:
+    """The markdown table and the JSON record of the report ``args`` ask for."""
     provenance = capture() | {"command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]])}
     episodes = read_episodes(args.demos)
-    folder = args.policy or default_generalist(tasks_family(sorted({ep.task for ep in episodes})).name)
+    folder = Path(args.policy or default_generalist(tasks_family(sorted({ep.task for ep in episodes})).name))
     policy = load_policy(folder)
     if not hasattr(policy, "recenter_state_normalization"):
         raise MidasError(f"{str(folder)!r} is not a generalist or Stage I policy: expected one with a state"
@@ -96,21 +100,21 @@ def measure() -> None:
     if args.recenter_sd > 0:
         recentered = policy.recenter_state_normalization(states, args.recenter_sd)
         results[f"re-centred at {args.recenter_sd:g} sd"] = report(policy, states, instructions, args.shift)
-    text = table(results, args.shift)
-    print(text + (f"re-centred state values: {recentered}\n" if args.recenter_sd > 0 else ""))
-    if args.json:
-        atomic_write_json(Path(args.json), {"policy": folder_reference(Path(folder)) or str(folder), "frames": len(states), "shift_m": args.shift,
-                                            "recentered_state_values": recentered, "results": results,
-                                            "provenance": finish(provenance)})
-    if args.table:
-        atomic_write_text(Path(args.table), text)
+    record = {"policy": folder_reference(folder) or str(folder), "frames": len(states), "shift_m": args.shift,
+              "recentered_state_values": recentered, "results": results, "provenance": finish(provenance)}
+    return table(results, args.shift), record
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
     try:
-        measure()
+        text, record = measure(args)
     except MidasError as error:
         raise SystemExit(f"state_normalization: {error}") from None
+    print(text + (f"re-centred state values: {record['recentered_state_values']}\n" if args.recenter_sd > 0 else ""))
+    for path, write, content in ((args.json, atomic_write_json, record), (args.table, atomic_write_text, text)):
+        if path:
+            write(Path(path), content)
 
 
 if __name__ == "__main__":
