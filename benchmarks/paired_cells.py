@@ -1,8 +1,9 @@
 """Compare one method's runs, gathered from several bench results folders (one per cell), with the methods of a
 reference bench (a Table 1), paired over the (task, seed) cells both have.
 
-Run:  python benchmarks/paired_cells.py CELLS_DIR [CELLS_DIR ...] --method midas --reference results/table1-defaults/results.json \
-          [--label "MiDAS, chunk noise"] [--also OTHER_CELLS_DIR METHOD LABEL] [--out results/.../table.md]
+Run:  python benchmarks/paired_cells.py CELLS_DIR [CELLS_DIR ...] --method midas \
+          --reference results/table1-defaults/results.json [--label "MiDAS, chunk noise"] \
+          [--also OTHER_CELLS_DIR METHOD LABEL] [--out results/.../table.md]
 CELLS_DIR holds bench ``--out`` folders (each with a results.json); the method's runs in them (in all of them, when
 several are given) are the new column.
 ``--also`` adds another cells folder's runs of METHOD as one more reference column named LABEL. Each

@@ -36,15 +36,18 @@ def object_slots(policy) -> list[tuple[str, int]]:
 
 
 @torch.no_grad()
-def context_shift(policy, states: torch.Tensor, instructions: list[str], index: int, shift: float) -> float:
-    """Mean over the frames of ||c(s + shift e_index) - c(s)|| / ||c(s)||, c the head's context."""
-    def context(s: torch.Tensor) -> torch.Tensor:
-        return policy.head_context(policy.tokens({"state": s, "instruction": instructions}))
+def head_context(policy, states: torch.Tensor, instructions: list[str]) -> torch.Tensor:
+    return policy.head_context(policy.tokens({"state": states, "instruction": instructions}))
 
+
+def context_shift(policy, states: torch.Tensor, instructions: list[str], reference: torch.Tensor, index: int,
+                  shift: float) -> float:
+    """Mean over the frames of ||c(s + shift e_index) - c(s)|| / ||c(s)||, c the head's context (``reference`` is
+    c(s), computed once per report)."""
     moved = states.clone()
     moved[:, index] += shift
-    reference = context(states)
-    return float(((context(moved) - reference).norm(dim=1) / reference.norm(dim=1)).mean())
+    change = head_context(policy, moved, instructions) - reference
+    return float((change.norm(dim=1) / reference.norm(dim=1)).mean())
 
 
 def report(policy, states: torch.Tensor, instructions: list[str], shift: float) -> dict:
@@ -52,7 +55,8 @@ def report(policy, states: torch.Tensor, instructions: list[str], shift: float) 
     z = ((states - policy.state_mean) / policy.state_std).abs()
     tokens = {name: {"max_abs_z": round(float(z[:, lo:hi].max()), 2), "mean_abs_z": round(float(z[:, lo:hi].mean()), 2)}
               for name, lo, hi in policy.config.state_tokens}
-    slots = {name: {axis: round(context_shift(policy, states, instructions, x + k, shift), 4)
+    reference = head_context(policy, states, instructions)
+    slots = {name: {axis: round(context_shift(policy, states, instructions, reference, x + k, shift), 4)
                     for k, axis in enumerate("xy")} for name, x in object_slots(policy)}
     return {"tokens": tokens, "context_shift": slots}
 

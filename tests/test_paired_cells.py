@@ -69,7 +69,8 @@ def test_several_cells_folders_make_one_column(tmp_path):
     for folder, cell, success in (("first", "a-s0", 0.9), ("second", "a-s1", 0.5)):
         (tmp_path / folder / cell).mkdir(parents=True)
         task, seed = cell.split("-s")
-        (tmp_path / folder / cell / "results.json").write_text(json.dumps({"runs": [run(task, int(seed), "midas", success)]}))
+        records = {"runs": [run(task, int(seed), "midas", success)]}
+        (tmp_path / folder / cell / "results.json").write_text(json.dumps(records))
     reference = tmp_path / "reference.json"
     reference.write_text(json.dumps({"runs": [run("a", 0, "bc", 0.6), run("a", 1, "bc", 0.4)]}))
     done = subprocess.run([sys.executable, str(SCRIPT), str(tmp_path / "first"), str(tmp_path / "second"),
