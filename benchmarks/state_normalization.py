@@ -7,7 +7,7 @@ the head's context moves when that object alone moves by --shift metres along x 
 are reported with the normalisation as loaded and, with --recenter-sd SD, after Stage I's re-centring
 (``stage1.state_recenter_sd=SD``). No simulator; seconds on a CPU.
 
-Run:  python benchmarks/state_normalization.py --demos DIR [--policy FOLDER] [--recenter-sd 3] [--shift 0.05]
+Run:  python benchmarks/state_normalization.py --demos DIR [--policy FOLDER] [--recenter-sd 3 [--recenter-std 0.1]] [--shift 0.05]
       [--json F] [--table F]
 """
 
@@ -82,6 +82,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                                          " the demonstrations' family)")
     parser.add_argument("--recenter-sd", type=float, default=0.0,
                         help="also report after stage1.state_recenter_sd=SD's re-centring (0: only as loaded)")
+    parser.add_argument("--recenter-std", type=float, default=0.0,
+                        help="with --recenter-sd, stage1.state_recenter_std: the moved values' std floor (0: kept)")
     parser.add_argument("--shift", type=float, default=0.05, help="how far each object is moved, in metres")
     parser.add_argument("--json", help="write the report and the provenance here")
     parser.add_argument("--table", help="write the markdown table here")
@@ -102,8 +104,9 @@ def measure(args: argparse.Namespace) -> tuple[str, dict]:
     results = {"as loaded": report(policy, states, instructions, args.shift)}
     recentered: list[int] = []
     if args.recenter_sd > 0:
-        recentered = policy.recenter_state_normalization(states, args.recenter_sd)
-        results[f"re-centred at {args.recenter_sd:g} sd"] = report(policy, states, instructions, args.shift)
+        recentered = policy.recenter_state_normalization(states, args.recenter_sd, args.recenter_std)
+        floor = f", std >= {args.recenter_std:g}" if args.recenter_std > 0 else ""
+        results[f"re-centred at {args.recenter_sd:g} sd{floor}"] = report(policy, states, instructions, args.shift)
     record = {"policy": folder_reference(folder) or str(folder), "frames": len(states), "shift_m": args.shift,
               "recentered_state_values": recentered, "results": results, "provenance": finish(provenance)}
     return table(results, args.shift), record

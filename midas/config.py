@@ -136,6 +136,11 @@ class StageIConfig:
     std at the 1e-2 floor, so a new task can put it 100 std away, where it swamps its token: the frozen input
     projection and the LayerNorm after it then erase the rest of that token, such as an object's position
     (results/libero/normalization/README.md)."""
+    state_recenter_std: float = 0.0
+    """Not in the paper: with ``state_recenter_sd`` on, also raise the std of every re-centred value to at least
+    this, in the state's own units (0 keeps the pretraining std). A re-centred value whose pretraining std sat at
+    the 1e-2 floor turns a centimetre of episode-to-episode variation into a whole std; 0.1 (10 cm of position, a
+    tenth of a rotation matrix entry's range) keeps that variation small beside the token's other values."""
     train: FlowTrainConfig = field(default_factory=FlowTrainConfig)
 
 
@@ -645,6 +650,7 @@ FIELD_RANGES: dict[str, tuple[Callable[[Any], bool], str]] = {
     **dict.fromkeys(("weight_decay", "parl_step_size", "penalty_weight", "success_bc_weight", "expert_noise_std"),
                     (_at_least(0), "a value >= 0")),
     "state_recenter_sd": (_at_least(0), "a number of standard deviations >= 0 (0 turns it off)"),
+    "state_recenter_std": (_at_least(0), "a std >= 0 in the state's units (0 keeps the pretraining std)"),
     **dict.fromkeys(("warmup_env_steps", "warmup_steps", "warmup_updates", "online_env_steps", "parl_steps",
                      "collect_env_steps", "critic_updates_per_step", "actor_updates_per_step", "updates_per_step",
                      "actor_start_env_steps", "success_min_size", "ratio_decay_steps", "decay_steps"),

@@ -93,6 +93,21 @@ def test_recentering_moves_only_the_values_far_from_the_pretraining_mean(tiny_ba
     torch.testing.assert_close(policy.state_std, std, rtol=0, atol=0)
 
 
+def test_recentering_raises_only_the_moved_values_std_to_the_floor(tiny_base):
+    policy = GeneralistPolicy.load(tiny_base)
+    policy.state_std[[2, 3, 4]] = torch.tensor([0.01, 0.01, 0.5])  # 2 stays put; 3 (tiny std) and 4 (wide) move
+    mean, std = policy.state_mean.clone(), policy.state_std.clone()
+    states = mean + std * torch.randn(50, len(mean)) * 0.1
+    states[:, 3] = mean[3] + 9 * std[3]
+    states[:, 4] = mean[4] - 9 * std[4]
+    moved = policy.recenter_state_normalization(states, max_sd=3.0, min_std=0.1)
+    assert moved == [3, 4]
+    assert policy.state_std[3].item() == pytest.approx(0.1)  # raised to the floor
+    assert policy.state_std[4].item() == pytest.approx(0.5)  # already above it: kept
+    keep = [i for i in range(len(mean)) if i not in (3, 4)]
+    torch.testing.assert_close(policy.state_std[keep], std[keep], rtol=0, atol=0)  # value 2 keeps its 0.01
+
+
 def test_stage1_recentred_normalisation_is_saved_and_loaded(tiny_base, door_unlock_demo, tmp_path):
     import dataclasses
 

@@ -40,7 +40,8 @@ def train_stage1(base_path: Path | None, episodes: list[Episode], config: StageI
     torch.manual_seed(seed)
     add_lora(policy, config)
     data = ChunkDataset.from_episodes(episodes, policy.chunk_size)
-    recentered = (policy.recenter_state_normalization(torch.from_numpy(data.states), config.state_recenter_sd)
+    recentered = (policy.recenter_state_normalization(torch.from_numpy(data.states), config.state_recenter_sd,
+                                                      config.state_recenter_std)
                   if config.state_recenter_sd > 0 else [])
     trainer = FlowTrainer(policy, data, config.train, out / "train", seed, tensorboard)
     trainer.train(desc=f"stage I {','.join(tasks)}", quiet=quiet)

@@ -240,13 +240,14 @@ class GeneralistPolicy(nn.Module):
         self.state_mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
         self.state_std.copy_(torch.as_tensor(std, dtype=torch.float32).clamp_min(1e-2))
 
-    def recenter_state_normalization(self, states: torch.Tensor, max_sd: float) -> list[int]:
+    def recenter_state_normalization(self, states: torch.Tensor, max_sd: float, min_std: float = 0.0) -> list[int]:
         """Move the normalisation's mean to the mean of ``states`` [N, S] for every state value whose mean there lies
-        more than ``max_sd`` of its standard deviations away (Stage I's ``state_recenter_sd``); the stds stay.
-        Returns the indices of the values moved."""
+        more than ``max_sd`` of its standard deviations away (Stage I's ``state_recenter_sd``), and raise those
+        values' stds to at least ``min_std`` (``state_recenter_std``; 0 keeps them). Returns the indices moved."""
         mean = torch.as_tensor(states, dtype=torch.float32).mean(dim=0)
         far = ((mean - self.state_mean) / self.state_std).abs() > max_sd
         self.state_mean.copy_(torch.where(far, mean, self.state_mean))
+        self.state_std.copy_(torch.where(far, self.state_std.clamp_min(min_std), self.state_std))
         return far.nonzero().flatten().tolist()
 
     def _check_obs(self, obs: dict[str, Any]) -> torch.Tensor:
