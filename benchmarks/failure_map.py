@@ -19,6 +19,7 @@ Run:  python benchmarks/failure_map.py --task hand-insert --demos RUN/demos --po
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 from pathlib import Path
 
@@ -110,7 +111,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def measure(args: argparse.Namespace) -> tuple[str, dict]:
-    provenance = capture() | {"command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]])}
+    provenance = capture() | {"command": shlex.join([Path(sys.argv[0]).name, *sys.argv[1:]])}
     labels = args.label or [Path(p).name for p in args.policy]
     if len(labels) != len(args.policy):
         raise MidasError(f"{len(labels)} --label for {len(args.policy)} --policy: expected one label per policy.")
