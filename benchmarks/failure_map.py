@@ -10,20 +10,23 @@ whether it succeeded, and how far the first object slot moved by the end. It rep
 - its failures split into "object never moved" (it ends less than --moved metres from where it started), "moved,
   never lifted" (it never rose --moved metres) and "lifted", with the failures' median closest approach of the
   object to the goal where the state holds a goal (Meta-World);
-- for the first two policies, the episodes each wins that the other loses (a McNemar-style table).
+- for the first two policies, the episodes each wins that the other loses (a McNemar-style table);
+- with --replay RUN, the Stage II run's own collected and online episodes in the same bins (what its data held).
 
 Run:  python benchmarks/failure_map.py --task hand-insert --demos RUN/demos --policy RUN/stage1 --policy RUN/midas
-      [--label BC --label MiDAS] [--episodes 50] [--seed 1001] [--json F] [--table F]
+      [--label BC --label MiDAS] [--replay RUN/midas] [--episodes 50] [--seed 1001] [--json F] [--table F]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
 import sys
 from pathlib import Path
 
 import numpy as np
+from safetensors.numpy import load_file
 
 from midas.data.episodes import Episode, read_episodes
 from midas.config import EnvConfig
@@ -54,11 +57,74 @@ def episode_facts(episodes: list[Episode], demo_configs: np.ndarray, x: int, goa
     moved = np.array([np.linalg.norm(ep.states[-1][x:x + 3] - ep.states[0][x:x + 3]) for ep in episodes])
     lifted = np.array([float((ep.states[:, x + 2] - ep.states[0, x + 2]).max()) for ep in episodes])
     success = np.array([bool(ep.successes.any()) for ep in episodes])
-    facts = {"config": configs, "distance": distance, "moved": moved, "lifted": lifted, "success": success}
+    facts = {"config": configs, "distance": distance, "moved": moved, "lifted": lifted, "success": success,
+             "first_state": np.stack([ep.states[0] for ep in episodes])}
     if goal is not None:  # the object's closest approach to the goal over the episode
         facts["closest_to_goal"] = np.array([float(np.linalg.norm(ep.states[:, x:x + 3] - ep.states[:, goal:goal + 3],
                                                                   axis=1).min()) for ep in episodes])
     return facts
+
+
+def scene_proxy(states: np.ndarray, x: int, goal: int | None) -> np.ndarray:
+    """The scene as the state shows it at a reset: the first object's position, and the goal's where ``goal`` is
+    given (Meta-World's configuration is those positions up to fixed offsets, so distances between scenes agree)."""
+    parts = [states[:, x:x + 3]] + ([states[:, goal:goal + 3]] if goal is not None else [])
+    return np.concatenate(parts, axis=1).astype(np.float64)
+
+
+def replay_episodes(run: Path, demos: list[Episode], warmup_chunks: int) -> dict[str, np.ndarray]:
+    """First state, success and phase ("collect" or "online") of every rollout in a Stage II run's main buffer.
+
+    Rows are in the order they were added: the demonstrations' chunks first (where the agent keeps them there; they
+    are recognised by their states), then the episodes; an episode starts wherever a row's state is not the previous
+    row's next state. Episodes that start within the first ``warmup_chunks`` rollout rows are B_warm's collection.
+    """
+    path = run / "state" / "replay" / "main.safetensors"
+    if not path.is_file():
+        raise MidasError(f"{str(run)!r} has no replay buffer at state/replay/main.safetensors: expected a Stage II run"
+                         " folder (midas rl) that has started.")
+    data = load_file(str(path))
+    states, next_states, terminal = data["state"], data["next_state"], data["terminal"] > 0.5
+    demo_frames = {frame.tobytes() for ep in demos for frame in ep.states}
+    first = 0
+    while first < len(states) and states[first].tobytes() in demo_frames:
+        first += 1
+    states, next_states, terminal = states[first:], next_states[first:], terminal[first:]
+    starts = np.ones(len(states), dtype=bool)
+    starts[1:] = np.abs(states[1:] - next_states[:-1]).max(axis=1) > 1e-6
+    index = np.flatnonzero(starts)
+    ends = np.append(index[1:], len(states))
+    return {"state": states[index], "success": np.array([terminal[a:b].any() for a, b in zip(index, ends)]),
+            "online": index >= warmup_chunks}
+
+
+def replay_rows(run: Path, demos: list[Episode], eval_facts: dict[str, np.ndarray], edges: np.ndarray, x: int,
+                goal: int | None) -> dict:
+    """The run's collected and online episodes, won / run, in the evaluation's distance bins. Their scenes are known
+    only from their first states, so distances use :func:`scene_proxy`; the record says whether the proxy gives the
+    evaluation scenes the same distances as their configurations (then the bins are the same)."""
+    config = json.loads((run / "config.json").read_text())["config"]
+    algorithm = config["stage2"]["algorithm"]
+    warmup = config["stage2"]["warmup_env_steps"] if algorithm == "midas" else config["dice_rl"]["collect_env_steps"]
+    rollouts = replay_episodes(run, demos, warmup)
+    demo_states = np.stack([ep.states[0] for ep in demos])
+
+    def distances(states: np.ndarray, goal_part: int | None) -> np.ndarray:
+        demo_scenes = scene_proxy(demo_states, x, goal_part)
+        return np.linalg.norm(scene_proxy(states, x, goal_part)[:, None] - demo_scenes[None], axis=-1).min(axis=1)
+
+    # the object alone, or with the goal, whichever gives the evaluation scenes their configuration distances
+    # (a task whose goal moves with its object, as door-unlock's, has a configuration of the object alone)
+    choices = [None] + ([goal] if goal is not None else [])
+    matches = [g for g in choices
+               if np.allclose(distances(eval_facts["first_state"], g), eval_facts["distance"], atol=1e-3)]
+    goal_part = matches[0] if matches else choices[-1]
+    bins = np.digitize(distances(rollouts["state"], goal_part), edges)
+    rows = {}
+    for phase, mask in (("collect", ~rollouts["online"]), ("online", rollouts["online"])):
+        rows[phase] = [{"episodes": int((mask & (bins == b)).sum()),
+                        "successes": int((mask & (bins == b) & rollouts["success"]).sum())} for b in range(len(edges) + 1)]
+    return {"run": str(run), "algorithm": algorithm, "proxy_matches_config_distance": bool(matches), **rows}
 
 
 def summarise(facts: dict[str, np.ndarray], edges: np.ndarray, threshold: float) -> dict:
@@ -75,7 +141,8 @@ def summarise(facts: dict[str, np.ndarray], edges: np.ndarray, threshold: float)
     return summary
 
 
-def table(labels: list[str], summaries: list[dict], edges: np.ndarray, paired: dict | None) -> str:
+def table(labels: list[str], summaries: list[dict], edges: np.ndarray, paired: dict | None,
+          replay: dict | None = None) -> str:
     bounds = [f"< {edges[0]:.3f}", *[f"{a:.3f}-{b:.3f}" for a, b in zip(edges, edges[1:])], f">= {edges[-1]:.3f}"]
     lines = ["| policy | success | " + " | ".join(f"distance {b}" for b in bounds)
              + " | failed: object never moved | moved, never lifted | lifted | failed: median closest approach to"
@@ -85,7 +152,16 @@ def table(labels: list[str], summaries: list[dict], edges: np.ndarray, paired: d
         lines.append(f"| {label} | {s['successes']}/{s['episodes']} | " + " | ".join(cells)
                      + f" | {s['failed_object_still']} | {s['failed_object_moved_not_lifted']} | {s['failed_object_lifted']}"
                      + f" | {s.get('failed_median_closest_to_goal', float('nan')):.3f} |")
+    if replay:
+        for phase in ("collect", "online"):
+            cells = [f"{b['successes']}/{b['episodes']}" for b in replay[phase]]
+            total = sum(b["successes"] for b in replay[phase]), sum(b["episodes"] for b in replay[phase])
+            lines.append(f"| {replay['algorithm']} run's {phase} episodes (won / run) | {total[0]}/{total[1]} | "
+                         + " | ".join(cells) + " | | | | |")
     text = "\n".join(lines) + "\n"
+    if replay and not replay["proxy_matches_config_distance"]:
+        text += "\n(The run's episodes are binned by their first states' object and goal positions, which do not give the"
+        text += " evaluation scenes their configuration distances here: their bins are approximate.)\n"
     if paired:
         a, b = labels[:2]
         text += (f"\n| | {b} wins | {b} fails |\n|---|---|---|\n| {a} wins | {paired['both']} | {paired['only_a']} |\n"
@@ -104,6 +180,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--reset", default="full")
     parser.add_argument("--moved", type=float, default=0.02,
                         help="metres the object must move (or rise) to count as moved (or lifted)")
+    parser.add_argument("--replay", help="a Stage II run folder: also count its collected and online episodes, won"
+                                         " and run, in the same distance bins (from its replay buffer)")
     parser.add_argument("--json", help="write the per-episode facts, the summaries and the provenance here")
     parser.add_argument("--table", help="write the markdown table here")
     parser.add_argument("--quiet", action="store_true")
@@ -128,6 +206,7 @@ def measure(args: argparse.Namespace) -> tuple[str, dict]:
         facts.append(episode_facts(recorded, demo_configs, x, goal))
     edges = np.quantile(facts[0]["distance"], [1 / 3, 2 / 3])
     summaries = [summarise(f, edges, args.moved) for f in facts]
+    replay = replay_rows(Path(args.replay), demos, facts[0], edges, x, goal) if args.replay else None
     paired = None
     if len(facts) >= 2:
         a, b = facts[0]["success"], facts[1]["success"]
@@ -136,10 +215,10 @@ def measure(args: argparse.Namespace) -> tuple[str, dict]:
     record = {"task": args.task, "seed": args.seed, "episodes": args.episodes, "distance_edges": edges.tolist(),
               "demo_configs": demo_configs.tolist(),
               "policies": [{"label": label, "folder": str(folder), "summary": s,
-                            "episodes": {k: v.tolist() for k, v in f.items()}}
+                            "episodes": {k: v.tolist() for k, v in f.items() if k != "first_state"}}
                            for label, folder, s, f in zip(labels, args.policy, summaries, facts)],
-              "paired": paired, "provenance": finish(provenance)}
-    return table(labels, summaries, edges, paired), record
+              "paired": paired, "replay": replay, "provenance": finish(provenance)}
+    return table(labels, summaries, edges, paired, replay), record
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -67,3 +67,64 @@ def test_a_label_per_policy_is_required(tiny_base, door_unlock_demos, tmp_path, 
                         "--label", "a", "--label", "b", "--episodes", "1", "--json", str(out), "--quiet"])
     assert code == 2 and not out.exists()
     assert "one label per policy" in capsys.readouterr().err
+
+
+def test_replay_episodes_skip_the_demonstration_and_split_at_resets(tmp_path):
+    from safetensors.numpy import save_file
+
+    script = load_benchmark("failure_map")
+    rng = np.random.default_rng(0)
+    demo = episode([0.0, 0], (0, 0, 0), (0.1, 0, 0), 0.05, True)
+    # the main buffer: two demonstration chunks, then a collected episode of 2 chunks (failed) and an online one of
+    # 3 chunks that ends in success
+    demo_rows = [demo.states[0], demo.states[1]]
+    first, second = rng.normal(size=(3, 39)), rng.normal(size=(4, 39))
+    states = np.stack([*demo_rows, first[0], first[1], second[0], second[1], second[2]]).astype(np.float32)
+    next_states = np.stack([demo.states[2], demo.states[3], first[1], first[2], second[1], second[2],
+                            second[3]]).astype(np.float32)
+    terminal = np.array([0, 1, 0, 0, 0, 0, 1], dtype=np.float32)
+    (tmp_path / "state" / "replay").mkdir(parents=True)
+    save_file({"state": states, "next_state": next_states, "terminal": terminal},
+              str(tmp_path / "state" / "replay" / "main.safetensors"))
+    rollouts = script.replay_episodes(tmp_path, [demo], warmup_chunks=2)
+    np.testing.assert_array_equal(rollouts["state"], np.stack([first[0], second[0]]).astype(np.float32))
+    assert rollouts["success"].tolist() == [False, True]
+    assert rollouts["online"].tolist() == [False, True]
+
+
+def test_replay_of_a_folder_without_a_buffer_is_refused(tmp_path):
+    import pytest
+
+    from midas.errors import MidasError
+
+    script = load_benchmark("failure_map")
+    with pytest.raises(MidasError, match="no replay buffer"):
+        script.replay_episodes(tmp_path, [], warmup_chunks=0)
+
+
+def test_replay_rows_bin_the_runs_episodes_like_the_evaluation(tmp_path):
+    from safetensors.numpy import save_file
+
+    script = load_benchmark("failure_map")
+    demo = episode([0.0, 0], (0, 0, 0), (0.1, 0, 0), 0.05, True)
+
+    def start(object_x):  # a reset state with the first object at (object_x, 0, 0) and the goal where the demo's is
+        state = demo.states[0].copy()
+        state[4] = object_x
+        return state
+
+    # three episodes of one chunk each: collected near (lost), online near (won) and online far (lost)
+    states = np.stack([start(0.01), start(0.02), start(0.3)])
+    next_states = states + 1.0
+    (tmp_path / "state" / "replay").mkdir(parents=True)
+    save_file({"state": states, "next_state": next_states, "terminal": np.array([0, 1, 0], dtype=np.float32)},
+              str(tmp_path / "state" / "replay" / "main.safetensors"))
+    (tmp_path / "config.json").write_text(json.dumps({"config": {"stage2": {"algorithm": "midas",
+                                                                            "warmup_env_steps": 1}}}))
+    evaluation = {"first_state": np.stack([start(0.05), start(0.2)]), "distance": np.array([0.05, 0.2])}
+    rows = script.replay_rows(tmp_path, [demo], evaluation, np.array([0.1, 0.25]), x=4, goal=36)
+    assert rows["proxy_matches_config_distance"]
+    assert rows["collect"] == [{"episodes": 1, "successes": 0}, {"episodes": 0, "successes": 0},
+                               {"episodes": 0, "successes": 0}]
+    assert rows["online"] == [{"episodes": 1, "successes": 1}, {"episodes": 0, "successes": 0},
+                              {"episodes": 1, "successes": 0}]
