@@ -800,7 +800,8 @@ CPU_DICE_RL_OVERRIDES: dict[str, Any] = dict(
     actor_updates_per_step=1,  # paper 10
     parl_steps=10,  # paper 30, as MiDAS's cpu preset (only for policy_extraction="parl")
     # precision stays fp32, as in the table's DICE-RL runs: dice_rl.precision=bf16 takes 0.19 s of updates per chunk
-    # against 0.27 s (benchmarks/update_cost.py --baselines-only), but its success has not been checked against fp32
+    # against 0.27 s (benchmarks/update_cost.py --baselines-only), but it ended below fp32 on all three cells checked
+    # (40 against 74-84 %, 40 against 50-54, 52 against 80; results/table1-10k/dice-precision/README.md)
 )
 # DSRL and Filtered BC run at the paper's sizes on 2 cores: DSRL's 128-wide networks make 20 updates per chunk cheap,
 # and Filtered BC's 10,000 Stage I steps at batch 16 take minutes here.
