@@ -195,6 +195,9 @@ def measure(args: argparse.Namespace) -> tuple[str, dict]:
         raise MidasError(f"{len(labels)} --label for {len(args.policy)} --policy: expected one label per policy.")
     demos = read_episodes(args.demos)
     demo_configs = np.stack([np.asarray(ep.config, dtype=np.float64) for ep in demos])
+    if demo_configs.shape[1] == 0:
+        raise MidasError(f"The demonstrations in {args.demos!r} carry no scene configuration: expected episodes of a"
+                         " family whose resets record one (Meta-World's object and goal positions).")
     env_config = with_task_family(EnvConfig(), args.task)
     parts = env_spec(env_config).parts
     x, goal = first_object(parts), goal_index(parts)
