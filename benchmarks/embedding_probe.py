@@ -4,8 +4,8 @@ Stage II's residual actor and critics see pi_base^K's mean-pooled embedding (``p
 scene (Meta-World's object and goal positions, the env's ``info["config"]``) cannot be read from it, the actor cannot
 correct the base chunk for scenes unlike the demonstration's. The script resets the task to --scenes initial scenes
 (reset seeds as ``midas eval`` draws them), embeds each first observation, and fits a ridge regression from the
-embedding to each scene value that varies by a millimetre or more, 5-fold cross-validated; the raw state is probed the same way as a control.
-Only resets, no episodes: seconds on a CPU.
+embedding to each scene value that varies by a millimetre or more, 5-fold cross-validated; the raw state is probed
+the same way as a control. Only resets, no episodes: seconds on a CPU.
 
 Run:  python benchmarks/embedding_probe.py --task door-unlock --policy RUN/stage1 [--scenes 300] [--seed 1000]
       [--ridge 1e-3] [--json F]
@@ -61,9 +61,9 @@ def scenes(task: str, count: int, seed: int) -> tuple[np.ndarray, np.ndarray, st
 
 
 def probe(policy, states: np.ndarray, configs: np.ndarray, instruction: str, ridge: float) -> list[dict]:
+    obs = {"state": torch.from_numpy(states).float(), "instruction": [instruction] * len(states)}
     with torch.no_grad():
-        embedding = policy.embed({"state": torch.from_numpy(states).float(), "instruction": [instruction] * len(states)})
-    embedding = embedding.float().numpy().astype(np.float64)
+        embedding = policy.embed(obs).double().numpy()
     rows = []
     for k in range(configs.shape[1]):
         target = configs[:, k]
@@ -77,9 +77,10 @@ def probe(policy, states: np.ndarray, configs: np.ndarray, instruction: str, rid
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| scene value | std (cm) | embedding: R^2 / RMSE (cm) | raw state: R^2 / RMSE (cm) |", "|---|---|---|---|"]
-    lines += [f"| config[{r['value']}] | {r['std'] * 100:.1f} | {r['embedding_r2']:.3f} / {r['embedding_rmse'] * 100:.2f}"
-              f" | {r['state_r2']:.3f} / {r['state_rmse'] * 100:.2f} |" for r in rows]
+    lines = ["| scene value | std (cm) | embedding: R^2 / RMSE (cm) | raw state: R^2 / RMSE (cm) |",
+             "|---|---|---|---|"]
+    lines += [f"| config[{r['value']}] | {r['std'] * 100:.1f} | {r['embedding_r2']:.3f} /"
+              f" {r['embedding_rmse'] * 100:.2f} | {r['state_r2']:.3f} / {r['state_rmse'] * 100:.2f} |" for r in rows]
     return "\n".join(lines) + "\n"
 
 

@@ -26,6 +26,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from safetensors import SafetensorError
 from safetensors.numpy import load_file
 
 from midas.data.episodes import Episode, read_episodes
@@ -75,16 +76,23 @@ def scene_proxy(states: np.ndarray, x: int, goal: int | None) -> np.ndarray:
 def replay_episodes(run: Path, demos: list[Episode], warmup_chunks: int) -> dict[str, np.ndarray]:
     """First state, success and phase ("collect" or "online") of every rollout in a Stage II run's main buffer.
 
-    Rows are in the order they were added: the demonstrations' chunks first (where the agent keeps them there; they
-    are recognised by their states), then the episodes; an episode starts wherever a row's state is not the previous
-    row's next state. Episodes that start within the first ``warmup_chunks`` rollout rows are B_warm's collection.
+    Rows are taken in the order they were added (a full ring buffer is read from its oldest row): the
+    demonstrations' chunks first (where the agent keeps them there; they are recognised by their states), then the
+    episodes; an episode starts wherever a row's state is not the previous row's next state. Episodes that start
+    within the first ``warmup_chunks`` rollout rows are B_warm's collection.
     """
-    path = run / "state" / "replay" / "main.safetensors"
-    if not path.is_file():
-        raise MidasError(f"{str(run)!r} has no replay buffer at state/replay/main.safetensors: expected a Stage II run"
-                         " folder (midas rl) that has started.")
-    data = load_file(str(path))
-    states, next_states, terminal = data["state"], data["next_state"], data["terminal"] > 0.5
+    folder = run / "state" / "replay"
+    try:
+        data = load_file(str(folder / "main.safetensors"))
+        counters = json.loads((folder / "replay.json").read_text())["main"]
+        oldest = int(counters["next"]) if int(counters["size"]) == int(counters["capacity"]) else 0
+    except (OSError, ValueError, KeyError, TypeError, SafetensorError):
+        raise MidasError(f"{str(run)!r} has no replay buffer that can be read (state/replay/main.safetensors and"
+                         " replay.json): expected a Stage II run folder (midas rl) that has started.") from None
+    # a full ring buffer holds its oldest row at its write position
+    states, next_states, terminal = (np.roll(data[name], -oldest, axis=0)
+                                     for name in ("state", "next_state", "terminal"))
+    terminal = terminal > 0.5
     demo_frames = {frame.tobytes() for ep in demos for frame in ep.states}
     first = 0
     while first < len(states) and states[first].tobytes() in demo_frames:
@@ -98,14 +106,24 @@ def replay_episodes(run: Path, demos: list[Episode], warmup_chunks: int) -> dict
             "online": index >= warmup_chunks}
 
 
+def bin_counts(bins: np.ndarray, success: np.ndarray, count: int) -> list[dict[str, int]]:
+    """Episodes and successes in each of ``count`` distance bins (``bins`` as np.digitize gives them)."""
+    return [{"episodes": int((bins == b).sum()), "successes": int(success[bins == b].sum())} for b in range(count)]
+
+
 def replay_rows(run: Path, demos: list[Episode], eval_facts: dict[str, np.ndarray], edges: np.ndarray, x: int,
                 goal: int | None) -> dict:
     """The run's collected and online episodes, won / run, in the evaluation's distance bins. Their scenes are known
     only from their first states, so distances use :func:`scene_proxy`; the record says whether the proxy gives the
     evaluation scenes the same distances as their configurations (then the bins are the same)."""
-    config = json.loads((run / "config.json").read_text())["config"]
-    algorithm = config["stage2"]["algorithm"]
-    warmup = config["stage2"]["warmup_env_steps"] if algorithm == "midas" else config["dice_rl"]["collect_env_steps"]
+    try:
+        config = json.loads((run / "config.json").read_text())["config"]
+        algorithm = config["stage2"]["algorithm"]
+        stage2, dice_rl = config["stage2"], config.get("dice_rl", {})
+        warmup = stage2["warmup_env_steps"] if algorithm == "midas" else dice_rl["collect_env_steps"]
+    except (OSError, ValueError, KeyError, TypeError):
+        raise MidasError(f"{str(run / 'config.json')!r} is missing or names no Stage II algorithm and collection size:"
+                         " expected the config.json of a midas rl run.") from None
     rollouts = replay_episodes(run, demos, warmup)
     demo_states = np.stack([ep.states[0] for ep in demos])
 
@@ -120,22 +138,18 @@ def replay_rows(run: Path, demos: list[Episode], eval_facts: dict[str, np.ndarra
                if np.allclose(distances(eval_facts["first_state"], g), eval_facts["distance"], atol=1e-3)]
     goal_part = matches[0] if matches else choices[-1]
     bins = np.digitize(distances(rollouts["state"], goal_part), edges)
-    rows = {}
-    for phase, mask in (("collect", ~rollouts["online"]), ("online", rollouts["online"])):
-        rows[phase] = [{"episodes": int((mask & (bins == b)).sum()),
-                        "successes": int((mask & (bins == b) & rollouts["success"]).sum())} for b in range(len(edges) + 1)]
+    rows = {phase: bin_counts(bins[mask], rollouts["success"][mask], len(edges) + 1)
+            for phase, mask in (("collect", ~rollouts["online"]), ("online", rollouts["online"]))}
     return {"run": str(run), "algorithm": algorithm, "proxy_matches_config_distance": bool(matches), **rows}
 
 
 def summarise(facts: dict[str, np.ndarray], edges: np.ndarray, threshold: float) -> dict:
-    bins = np.digitize(facts["distance"], edges)
-    by_bin = [{"episodes": int((bins == b).sum()), "successes": int(facts["success"][bins == b].sum())}
-              for b in range(len(edges) + 1)]
+    by_bin = bin_counts(np.digitize(facts["distance"], edges), facts["success"], len(edges) + 1)
     failed, moved, lifted = ~facts["success"], facts["moved"] >= threshold, facts["lifted"] >= threshold
     summary = {"successes": int(facts["success"].sum()), "episodes": len(facts["success"]), "by_distance": by_bin,
-            "failed_object_still": int((failed & ~moved).sum()),
-            "failed_object_moved_not_lifted": int((failed & moved & ~lifted).sum()),
-            "failed_object_lifted": int((failed & moved & lifted).sum())}
+               "failed_object_still": int((failed & ~moved).sum()),
+               "failed_object_moved_not_lifted": int((failed & moved & ~lifted).sum()),
+               "failed_object_lifted": int((failed & moved & lifted).sum())}
     if "closest_to_goal" in facts and failed.any():
         summary["failed_median_closest_to_goal"] = float(np.median(facts["closest_to_goal"][failed]))
     return summary
@@ -147,21 +161,22 @@ def table(labels: list[str], summaries: list[dict], edges: np.ndarray, paired: d
     lines = ["| policy | success | " + " | ".join(f"distance {b}" for b in bounds)
              + " | failed: object never moved | moved, never lifted | lifted | failed: median closest approach to"
              " the goal (m) |", "|---" * (7 + len(edges)) + "|"]
+    def cells(by_bin: list[dict[str, int]]) -> str:
+        return " | ".join(f"{b['successes']}/{b['episodes']}" for b in by_bin)
+
     for label, s in zip(labels, summaries):
-        cells = [f"{b['successes']}/{b['episodes']}" for b in s["by_distance"]]
-        lines.append(f"| {label} | {s['successes']}/{s['episodes']} | " + " | ".join(cells)
-                     + f" | {s['failed_object_still']} | {s['failed_object_moved_not_lifted']} | {s['failed_object_lifted']}"
-                     + f" | {s.get('failed_median_closest_to_goal', float('nan')):.3f} |")
+        lines.append(f"| {label} | {s['successes']}/{s['episodes']} | {cells(s['by_distance'])}"
+                     f" | {s['failed_object_still']} | {s['failed_object_moved_not_lifted']}"
+                     f" | {s['failed_object_lifted']} | {s.get('failed_median_closest_to_goal', float('nan')):.3f} |")
     if replay:
         for phase in ("collect", "online"):
-            cells = [f"{b['successes']}/{b['episodes']}" for b in replay[phase]]
-            total = sum(b["successes"] for b in replay[phase]), sum(b["episodes"] for b in replay[phase])
-            lines.append(f"| {replay['algorithm']} run's {phase} episodes (won / run) | {total[0]}/{total[1]} | "
-                         + " | ".join(cells) + " | | | | |")
+            won, run = sum(b["successes"] for b in replay[phase]), sum(b["episodes"] for b in replay[phase])
+            lines.append(f"| {replay['algorithm']} run's {phase} episodes (won / run) | {won}/{run} | "
+                         f"{cells(replay[phase])} | | | | |")
     text = "\n".join(lines) + "\n"
     if replay and not replay["proxy_matches_config_distance"]:
-        text += "\n(The run's episodes are binned by their first states' object and goal positions, which do not give the"
-        text += " evaluation scenes their configuration distances here: their bins are approximate.)\n"
+        text += ("\n(The run's episodes are binned by their first states' object and goal positions, which do not give"
+                 " the evaluation scenes their configuration distances here: their bins are approximate.)\n")
     if paired:
         a, b = labels[:2]
         text += (f"\n| | {b} wins | {b} fails |\n|---|---|---|\n| {a} wins | {paired['both']} | {paired['only_a']} |\n"

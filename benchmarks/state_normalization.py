@@ -7,8 +7,8 @@ the head's context moves when that object alone moves by --shift metres along x 
 are reported with the normalisation as loaded and, with --recenter-sd SD, after Stage I's re-centring
 (``stage1.state_recenter_sd=SD``). No simulator; seconds on a CPU.
 
-Run:  python benchmarks/state_normalization.py --demos DIR [--policy FOLDER] [--recenter-sd 3 [--recenter-std 0.1]] [--shift 0.05]
-      [--json F] [--table F]
+Run:  python benchmarks/state_normalization.py --demos DIR [--policy FOLDER] [--recenter-sd 3 [--recenter-std 0.1]]
+      [--shift 0.05] [--json F] [--table F]
 """
 
 from __future__ import annotations

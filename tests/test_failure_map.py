@@ -86,6 +86,8 @@ def test_replay_episodes_skip_the_demonstration_and_split_at_resets(tmp_path):
     (tmp_path / "state" / "replay").mkdir(parents=True)
     save_file({"state": states, "next_state": next_states, "terminal": terminal},
               str(tmp_path / "state" / "replay" / "main.safetensors"))
+    (tmp_path / "state" / "replay" / "replay.json").write_text(
+        json.dumps({"main": {"capacity": 100, "size": len(states), "next": len(states)}}))
     rollouts = script.replay_episodes(tmp_path, [demo], warmup_chunks=2)
     np.testing.assert_array_equal(rollouts["state"], np.stack([first[0], second[0]]).astype(np.float32))
     assert rollouts["success"].tolist() == [False, True]
@@ -119,6 +121,8 @@ def test_replay_rows_bin_the_runs_episodes_like_the_evaluation(tmp_path):
     (tmp_path / "state" / "replay").mkdir(parents=True)
     save_file({"state": states, "next_state": next_states, "terminal": np.array([0, 1, 0], dtype=np.float32)},
               str(tmp_path / "state" / "replay" / "main.safetensors"))
+    (tmp_path / "state" / "replay" / "replay.json").write_text(
+        json.dumps({"main": {"capacity": 100, "size": len(states), "next": len(states)}}))
     (tmp_path / "config.json").write_text(json.dumps({"config": {"stage2": {"algorithm": "midas",
                                                                             "warmup_env_steps": 1}}}))
     evaluation = {"first_state": np.stack([start(0.05), start(0.2)]), "distance": np.array([0.05, 0.2])}
