@@ -3,11 +3,13 @@ reference bench (a Table 1), paired over the (task, seed) cells both have.
 
 Run:  python benchmarks/paired_cells.py CELLS_DIR [CELLS_DIR ...] --method midas \
           --reference results/table1-defaults/results.json [--label "MiDAS, chunk noise"] \
-          [--also OTHER_CELLS_DIR METHOD LABEL] [--out results/.../table.md]
+          [--also OTHER_CELLS_DIR METHOD LABEL] [--out results/.../table.md] [--plot results/.../curves.png]
 CELLS_DIR holds bench ``--out`` folders (each with a results.json); the method's runs in them (in all of them, when
 several are given) are the new column.
 ``--also`` adds another cells folder's runs of METHOD as one more reference column named LABEL. Each
 comparison prints n, the mean difference, its 95 % bootstrap interval and the sign-flip p-value (``midas.stats``).
+``--plot`` draws each cell's learning curves (the new method and every ``--also`` method with curves) against the
+cell's BC success, one panel per cell.
 """
 
 from __future__ import annotations
@@ -46,6 +48,46 @@ def collapse_points(curve: list[float], start: float) -> list[int]:
     return [i for i, point in enumerate(curve) if point < start - COLLAPSE_POINTS]
 
 
+def plot_cell_curves(curves: dict[str, dict[tuple[str, int], list[dict]]], bc: dict[tuple[str, int], float],
+                     cells: list[tuple[str, int]], path: Path) -> None:
+    """One panel per cell: success (%) against chunked env steps (collection included) for each labelled method's
+    curve in that cell, and the cell's BC (pi_base^1) as a dashed line."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    columns = min(4, len(cells))
+    rows = -(-len(cells) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(3.4 * columns, 2.6 * rows), squeeze=False, sharey=True)
+    for ax, cell in zip(axes.flat, cells):
+        for i, (label, by_cell) in enumerate(curves.items()):
+            if cell in by_cell:
+                curve = by_cell[cell]
+                ax.plot([p["env_steps"] for p in curve], [100 * p["success_rate"] for p in curve], color=f"C{i}",
+                        marker="o", ms=2.5, lw=1.2, label=label)
+        if cell in bc:
+            ax.axhline(bc[cell], color="gray", ls="--", lw=1, label="BC (pi_base^1)")
+        ax.set_title(f"{cell[0]} s{cell[1]}", fontsize=9)
+        ax.set_ylim(-3, 103)
+        ax.grid(alpha=0.3)
+        ax.tick_params(labelsize=7)
+    for ax in axes.flat[len(cells):]:
+        ax.axis("off")
+    for ax in axes[-1]:
+        ax.set_xlabel("chunked env steps", fontsize=8)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("success %", fontsize=8)
+    handles = {label: handle for ax in axes.flat for handle, label in zip(*ax.get_legend_handles_labels())}
+    fig.legend(handles.values(), handles.keys(), loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+
+
 def average(success: dict[tuple[str, int], float], cells: dict[tuple[str, int], float]) -> str:
     """Mean success over ``cells`` ("-" unless ``success`` has every one of them, so the averages compare)."""
     if not cells or any(cell not in success for cell in cells):
@@ -62,20 +104,32 @@ def main() -> None:
     parser.add_argument("--also", nargs=3, action="append", default=[], metavar=("CELLS_DIR", "METHOD", "LABEL"),
                         help="another cells folder whose METHOD runs join the reference as column LABEL")
     parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument("--plot", type=Path, default=None, help="a PNG of each cell's learning curves")
+    parser.add_argument("--plot-reference", nargs="+", default=[], metavar="METHOD",
+                        help="also plot these reference methods' curves (named 'METHOD (reference)')")
     args = parser.parse_args()
     new_runs = [r for folder in args.cells for r in cell_runs(folder)]
     new = success_by_cell(new_runs, args.method)
     curves = {cell: [round(point) for point in curve]
               for cell, curve in curves_by_cell(new_runs, args.method).items()}
     reference_runs = json.loads(args.reference.read_text())["runs"]
+    label = args.label or f"{args.method} (new)"
+    plotted = {label: {(r["task"], r["seed"]): r["curve"] for r in new_runs
+                       if r["method"] == args.method and r.get("curve")}}
     for folder, method, name in args.also:
         also = [r | {"method": name} for r in cell_runs(Path(folder)) if r["method"] == method]
         if not also:
             raise SystemExit(f"--also {folder} has no runs of method {method!r}: expected a method its benches ran.")
         reference_runs += also
+        plotted.setdefault(name, {}).update({(r["task"], r["seed"]): r["curve"] for r in also if r.get("curve")})
     methods = sorted({r["method"] for r in reference_runs if r["method"] != "zero-shot"})
     reference = {m: success_by_cell(reference_runs, m) for m in methods}
-    label = args.label or f"{args.method} (new)"
+    for method in args.plot_reference:
+        if method not in methods:
+            raise SystemExit(f"--plot-reference {method!r} is not a method of {args.reference}: expected one of "
+                             f"{', '.join(methods)}.")
+        plotted[f"{method} (reference)"] = {(r["task"], r["seed"]): r["curve"] for r in reference_runs
+                                            if r["method"] == method and r.get("curve")}
     lines = [f"| cell | {' | '.join(methods)} | {label} | {label}: curve (%, every evaluation) |",
              "|---|" + "---|" * (len(methods) + 2)]
     collapsed, collapsed_online = [], []
@@ -122,6 +176,9 @@ def main() -> None:
         tmp = args.out.with_suffix(".tmp")
         tmp.write_text(text)
         tmp.replace(args.out)
+    if args.plot:
+        plot_cell_curves({name: by_cell for name, by_cell in plotted.items() if by_cell}, reference.get("bc", {}),
+                         sorted(new), args.plot)
 
 
 if __name__ == "__main__":

@@ -77,3 +77,26 @@ def test_several_cells_folders_make_one_column(tmp_path):
                            "--reference", str(reference), "--label", "new"], check=True, capture_output=True, text=True)
     assert "| **average over the 2 cells** | 50.0 | **70.0** | |" in done.stdout
     assert "| bc | 2 | +20.0 |" in done.stdout
+
+
+def test_plot_draws_a_panel_per_cell_and_refuses_an_unknown_reference_method(tmp_path):
+    cells = tmp_path / "cells"
+    for cell in ("a-s0", "b-s1"):
+        task, seed = cell.split("-s")
+        (cells / cell).mkdir(parents=True)
+        (cells / cell / "results.json").write_text(json.dumps({"runs": [
+            run(task, int(seed), "midas", 0.8, [0.2, 0.5, 0.8])]}))
+    reference = tmp_path / "reference.json"
+    reference.write_text(json.dumps({"runs": [run("a", 0, "bc", 0.4), run("b", 1, "bc", 0.1),
+                                              run("a", 0, "dice-rl", 0.6, [0.3, 0.6])]}))
+    plot = tmp_path / "plots" / "curves.png"
+    subprocess.run([sys.executable, str(SCRIPT), str(cells), "--reference", str(reference), "--plot", str(plot),
+                    "--plot-reference", "dice-rl"], check=True, capture_output=True, text=True)
+    import matplotlib.image
+
+    height, width = matplotlib.image.imread(plot).shape[:2]
+    assert width > height  # two panels side by side
+    assert not list(plot.parent.glob(".*.tmp.png"))
+    bad = subprocess.run([sys.executable, str(SCRIPT), str(cells), "--reference", str(reference), "--plot", str(plot),
+                          "--plot-reference", "dsrl"], capture_output=True, text=True)
+    assert bad.returncode != 0 and "--plot-reference 'dsrl' is not a method of" in bad.stderr
