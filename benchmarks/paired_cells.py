@@ -105,8 +105,8 @@ def main() -> None:
                         help="another cells folder whose METHOD runs join the reference as column LABEL")
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--plot", type=Path, default=None, help="a PNG of each cell's learning curves")
-    parser.add_argument("--plot-reference", nargs="+", default=[], metavar="METHOD",
-                        help="also plot these reference methods' curves (named 'METHOD (reference)')")
+    parser.add_argument("--plot-reference", nargs="+", default=[], metavar="METHOD[=LABEL]",
+                        help="also plot these reference methods' curves (labelled LABEL, default 'METHOD (reference)')")
     args = parser.parse_args()
     new_runs = [r for folder in args.cells for r in cell_runs(folder)]
     new = success_by_cell(new_runs, args.method)
@@ -124,11 +124,12 @@ def main() -> None:
         plotted.setdefault(name, {}).update({(r["task"], r["seed"]): r["curve"] for r in also if r.get("curve")})
     methods = sorted({r["method"] for r in reference_runs if r["method"] != "zero-shot"})
     reference = {m: success_by_cell(reference_runs, m) for m in methods}
-    for method in args.plot_reference:
+    for item in args.plot_reference:
+        method, _, name = item.partition("=")
         if method not in methods:
             raise SystemExit(f"--plot-reference {method!r} is not a method of {args.reference}: expected one of "
                              f"{', '.join(methods)}.")
-        plotted[f"{method} (reference)"] = {(r["task"], r["seed"]): r["curve"] for r in reference_runs
+        plotted[name or f"{method} (reference)"] = {(r["task"], r["seed"]): r["curve"] for r in reference_runs
                                             if r["method"] == method and r.get("curve")}
     lines = [f"| cell | {' | '.join(methods)} | {label} | {label}: curve (%, every evaluation) |",
              "|---|" + "---|" * (len(methods) + 2)]

@@ -91,7 +91,7 @@ def test_plot_draws_a_panel_per_cell_and_refuses_an_unknown_reference_method(tmp
                                               run("a", 0, "dice-rl", 0.6, [0.3, 0.6])]}))
     plot = tmp_path / "plots" / "curves.png"
     subprocess.run([sys.executable, str(SCRIPT), str(cells), "--reference", str(reference), "--plot", str(plot),
-                    "--plot-reference", "dice-rl"], check=True, capture_output=True, text=True)
+                    "--plot-reference", "dice-rl=DICE-RL, 3,000"], check=True, capture_output=True, text=True)
     import matplotlib.image
 
     height, width = matplotlib.image.imread(plot).shape[:2]
