@@ -1,4 +1,4 @@
-"""The ``midas`` command line: envs, demos, inspect, pretrain, bc, eval, rl, adapt, filtered-bc, bench.
+"""The ``midas`` command line: envs, demos, inspect, pretrain, bc, eval, rl, adapt, filtered-bc, bench, config.
 
 User mistakes raise :class:`midas.errors.MidasError`; ``main`` prints its one-sentence message and exits with status 2,
 without a traceback.
