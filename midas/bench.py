@@ -12,7 +12,8 @@ cluster), with its log beside its output; the logs and records show each call's 
                                        filtered-bc: midas filtered-bc run folder (the same two files)
 
 A finished step is skipped and an interrupted RL run continues with ``--resume``, so running the same bench again
-completes it. Each midas command locks its own run folder (``midas.locks``); the bench locks its results folder for
+completes it; a run folder made with other settings than the bench asks for (``run_conflicts``) refuses the grid
+before anything runs, rather than lending its numbers to another command. Each midas command locks its own run folder (``midas.locks``); the bench locks its results folder for
 its whole run and a (task, seed) folder while it makes the shared demos and Stage I there, waiting for another bench
 over the same runs folder that is making them. ``aggregate`` writes ``table.md`` (rows tasks and their average, columns methods, mean +- std over seeds,
 best in bold; paired comparisons of the methods; where the records came from), ``curves/TASK.png`` (success against
@@ -277,10 +278,32 @@ class Bench:
             return Call("eval", task=task, episodes=c.episodes, reset=c.reset, seed=EVAL_SEED_OFFSET + seed,
                         json=str(self.result_path(task, method, seed)), quiet=True, policy=policy), None
         run_dir, command = folder / method, "rl" if spec.kind == "rl" else "filtered-bc"
-        sets = (*c.overrides, *spec.overrides, f"stage2.eval_episodes={c.episodes}")
+        sets = self.method_sets(method)
         return (Call(command, task=task, demos=str(folder / "demos"), reset=c.reset, seed=seed, preset=c.preset,
                      out=str(run_dir), quiet=True, base=policy, set=sets, tensorboard=c.tensorboard),
                 Call(command, resume=str(run_dir), quiet=True, tensorboard=c.tensorboard))
+
+    def method_sets(self, method: str) -> tuple[str, ...]:
+        """The --set values of a method's run: the bench's, the method's own, and the final evaluation's size."""
+        return (*self.config.overrides, *method_spec(method).overrides, f"stage2.eval_episodes={self.config.episodes}")
+
+    def check_reusable(self, jobs: list[tuple[str, str, int]]) -> None:
+        """Refuse, before anything runs, a grid whose runs folder already holds a run (finished, to be reused, or
+        started, to be resumed) or a pi_base^K made with other settings than this bench asks for: reusing it would put
+        one setting's numbers under another's command."""
+        c, conflicts = self.config, []
+        for task, seed in dict.fromkeys((task, seed) for task, _, seed in jobs):
+            stage1 = self.folder(task, seed) / "stage1"
+            conflicts += run_conflicts(stage1, c.preset, c.overrides, c.reset, sections=("env", "stage1"))
+        for task, method, seed in jobs:
+            if method_spec(method).kind != "eval":
+                conflicts += run_conflicts(self.folder(task, seed) / method, c.preset, self.method_sets(method), c.reset)
+        if conflicts:
+            more = f" (and {len(conflicts) - 3} more)" if len(conflicts) > 3 else ""
+            raise MidasError(f"The runs folder {str(c.runs)!r} holds runs made with other settings: "
+                             + "; ".join(conflicts[:3]) + more + ". Expected the same settings: give this bench another"
+                             " --runs folder or move those run folders aside (an RL run continues to a larger budget"
+                             " with `midas rl --resume RUN --online-env-steps N`).")
 
     def run_one(self, task: str, method: str, seed: int) -> dict[str, Any]:
         """Make (task, method, seed) if it is not finished; return its record."""
@@ -302,6 +325,7 @@ class Bench:
         from tqdm import tqdm
 
         jobs = self.jobs()
+        self.check_reusable(jobs)
         done = [self.record_if_done(*job) for job in jobs]
         todo = [job for job, rec in zip(jobs, done) if rec is None]
         records = [rec for rec in done if rec is not None]
@@ -442,6 +466,40 @@ def record(task: str, method: str, seed: int, result: Path, calls: list[Call]) -
         if timed:
             rec["wall_minutes"] = round((timed[-1] + data.get("seconds", 0.0)) / 60, 1)
     return rec
+
+
+def flat_items(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """A nested config dict as {"section.field": value}."""
+    items: dict[str, Any] = {}
+    for key, value in data.items():
+        items.update(flat_items(value, f"{prefix}{key}.") if isinstance(value, dict) else {f"{prefix}{key}": value})
+    return items
+
+
+def run_conflicts(run_dir: Path, preset: str, sets: tuple[str, ...] | list[str], reset: str,
+                  sections: tuple[str, ...] | None = None) -> list[str]:
+    """How the run in ``run_dir`` (its run.json: the preset, --set values and reset it was started with) differs
+    from one made with these, as "RUN: key saved, not asked" phrases; [] where it does not, or where there is no run.
+    Both are resolved with today's presets, so the order of the --set values and values equal to a default do not
+    count; ``sections`` limits the comparison to the config sections the run depends on."""
+    from midas.config import apply_overrides, get_preset
+
+    path = run_dir / "run.json"
+    if not path.exists():
+        return []
+    try:
+        saved = json.loads(path.read_text())
+        before = flat_items(apply_overrides(get_preset(saved.get("preset") or preset), list(saved.get("set") or ()))
+                            .to_dict())
+    except (OSError, json.JSONDecodeError, AttributeError, MidasError) as error:
+        return [f"{path} cannot be compared ({error})"]
+    asked = flat_items(apply_overrides(get_preset(preset), list(sets)).to_dict())
+    keys = [key for key in asked if sections is None or key.split(".")[0] in sections]
+    differences = [f"{key}={json.dumps(before.get(key))} (this bench: {json.dumps(asked[key])})"
+                   for key in keys if before.get(key) != asked[key]]
+    if saved.get("reset") not in (None, reset):
+        differences.append(f"--reset {saved['reset']} (this bench: {reset})")
+    return [f"{run_dir} has " + ", ".join(differences)] if differences else []
 
 
 def run_config(run_dir: Path) -> dict[str, Any] | None:

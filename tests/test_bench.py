@@ -4,7 +4,7 @@ import shutil
 
 import pytest
 
-from midas.bench import paired_comparisons, paired_lines, table_lines
+from midas.bench import paired_comparisons, paired_lines, run_conflicts, table_lines
 from midas.cli import main
 from midas.locks import LOCK_FILE, run_lock
 from tests.test_cli import TINY_ADAPT
@@ -67,6 +67,27 @@ def test_a_run_folder_in_use_fails_the_bench_with_the_childs_sentence(tmp_path, 
     assert f"is in use by midas test (PID {os.getpid()}, started " in err
     # the failure did not stop the run after it: that one finished and is in the table written before the error
     assert [r["method"] for r in json.loads((out / "results.json").read_text())["runs"]] == ["midas-no-exploration"]
+
+
+def test_bench_refuses_runs_made_with_other_settings_before_anything_runs(tmp_path, tiny_base, capsys):
+    out, runs = tmp_path / "results", tmp_path / "runs"
+    run_dir = runs / "door-unlock" / "s0" / "midas"
+    run_dir.mkdir(parents=True)
+    # a finished run of an earlier bench at another online budget: reusing it would put its numbers under this command
+    made_with = [*TINY_ADAPT, "stage2.online_env_steps=3000", "stage2.eval_episodes=2"]
+    (run_dir / "run.json").write_text(json.dumps({"run": "rl", "preset": "cpu", "reset": "fixed", "set": made_with}))
+    (run_dir / "final_eval.json").write_text("{}")
+    assert main(bench_argv(out, runs, tiny_base, "midas") + ["--set", "stage2.online_env_steps=7"]) == 2
+    err = capsys.readouterr().err
+    assert f"{run_dir} has stage2.online_env_steps=3000 (this bench: 7)" in err and "--online-env-steps N" in err
+    assert not (out / "results.json").exists() and not (runs / "door-unlock" / "s0" / "stage1").exists()
+    # the same settings in another order, or with a value spelled out that equals the preset's, are the same run
+    assert run_conflicts(run_dir, "cpu", ["stage2.eval_episodes=2", *made_with, "stage2.tau=0.05"], "fixed") == []
+    assert run_conflicts(run_dir, "cpu", made_with, "full") == [f"{run_dir} has --reset fixed (this bench: full)"]
+    # Stage I is compared on the sections it depends on: a Stage II budget does not make it stale, its steps do
+    assert run_conflicts(run_dir, "cpu", TINY_ADAPT, "fixed", sections=("env", "stage1")) == []
+    assert "stage1.train.steps=5 (this bench: 6)" in run_conflicts(
+        run_dir, "cpu", [*TINY_ADAPT, "stage1.train.steps=6"], "fixed", sections=("env", "stage1"))[0]
 
 
 @pytest.mark.parametrize("args, message", [
