@@ -13,9 +13,9 @@ cluster), with its log beside its output; the logs and records show each call's 
 
 A finished step is skipped and an interrupted RL run continues with ``--resume``, so running the same bench again
 completes it; a run folder made with other settings than the bench asks for (``run_conflicts``) refuses the grid
-before anything runs, rather than lending its numbers to another command. Each midas command locks its own run folder (``midas.locks``); the bench locks its results folder for
-its whole run and a (task, seed) folder while it makes the shared demos and Stage I there, waiting for another bench
-over the same runs folder that is making them. ``aggregate`` writes ``table.md`` (rows tasks and their average, columns methods, mean +- std over seeds,
+before anything runs, rather than lending its numbers to another command. Each midas command locks its own run
+folder (``midas.locks``); the bench locks its results folder for its whole run and a (task, seed) folder while it
+makes the shared demos and Stage I there, waiting for another bench over the same runs folder that is making them. ``aggregate`` writes ``table.md`` (rows tasks and their average, columns methods, mean +- std over seeds,
 best in bold; paired comparisons of the methods; where the records came from), ``curves/TASK.png`` (success against
 env steps, mean line, std band and thin per-seed lines per method), ``results.json`` and ``runs/*.json`` (one per run:
 its final evaluation, curve, commands, minutes, resolved config, evaluation seed, source and the provenance its midas
@@ -479,7 +479,8 @@ def flat_items(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 def run_conflicts(run_dir: Path, preset: str, sets: tuple[str, ...] | list[str], reset: str,
                   sections: tuple[str, ...] | None = None) -> list[str]:
     """How the run in ``run_dir`` (its run.json: the preset, --set values and reset it was started with) differs
-    from one made with these, as "RUN: key saved, not asked" phrases; [] where it does not, or where there is no run.
+    from one made with these, as one "RUN has key=saved (this bench: asked), ..." phrase; [] where it does not, or
+    where there is no run.
     Both are resolved with today's presets, so the order of the --set values and values equal to a default do not
     count; ``sections`` limits the comparison to the config sections the run depends on."""
     from midas.config import apply_overrides, get_preset
