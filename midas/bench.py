@@ -480,9 +480,8 @@ def run_conflicts(run_dir: Path, preset: str, sets: tuple[str, ...] | list[str],
                   sections: tuple[str, ...] | None = None) -> list[str]:
     """How the run in ``run_dir`` (its run.json: the preset, --set values and reset it was started with) differs
     from one made with these, as one "RUN has key=saved (this bench: asked), ..." phrase; [] where it does not, or
-    where there is no run.
-    Both are resolved with today's presets, so the order of the --set values and values equal to a default do not
-    count; ``sections`` limits the comparison to the config sections the run depends on."""
+    where there is no run. Both are resolved with today's presets, so the order of the --set values and values equal
+    to a default do not count; ``sections`` limits the comparison to the config sections the run depends on."""
     from midas.config import apply_overrides, get_preset
 
     path = run_dir / "run.json"
