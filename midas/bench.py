@@ -12,15 +12,15 @@ cluster), with its log beside its output; the logs and records show each call's 
                                        filtered-bc: midas filtered-bc run folder (the same two files)
 
 A finished step is skipped and an interrupted RL run continues with ``--resume``, so running the same bench again
-completes it; a run folder made with other settings than the bench asks for (``run_conflicts``) refuses the grid
-before anything runs, rather than lending its numbers to another command. Each midas command locks its own run
-folder (``midas.locks``); the bench locks its results folder for its whole run and a (task, seed) folder while it
-makes the shared demos and Stage I there, waiting for another bench over the same runs folder that is making them. ``aggregate`` writes ``table.md`` (rows tasks and their average, columns methods, mean +- std over seeds,
-best in bold; paired comparisons of the methods; where the records came from), ``curves/TASK.png`` (success against
-env steps, mean line, std band and thin per-seed lines per method), ``results.json`` and ``runs/*.json`` (one per run:
-its final evaluation, curve, commands, minutes, resolved config, evaluation seed, source and the provenance its midas
-command recorded when it ran: commit, times, machine load).
-"""
+completes it; a run folder made with other settings than the bench asks for (``run_conflicts``), or an evaluation of
+another size, seed or reset (``eval_conflicts``), refuses the grid before anything runs, rather than lending its
+numbers to another command. Each midas command locks its own run folder (``midas.locks``); the bench locks its results
+folder for its whole run and a (task, seed) folder while it makes the shared demos and Stage I there, waiting for
+another bench over the same runs folder that is making them. ``aggregate`` writes ``table.md`` (rows tasks and their
+average, columns methods, mean +- std over seeds, best in bold; paired comparisons of the methods; where the records
+came from), ``curves/TASK.png`` (success against env steps, mean line, std band and thin per-seed lines per method),
+``results.json`` and ``runs/*.json`` (one per run: its final evaluation, curve, commands, minutes, resolved config,
+evaluation seed, source and the provenance its midas command recorded when it ran: commit, times, machine load). """
 
 from __future__ import annotations
 
@@ -296,7 +296,10 @@ class Bench:
             stage1 = self.folder(task, seed) / "stage1"
             conflicts += run_conflicts(stage1, c.preset, c.overrides, c.reset, sections=("env", "stage1"))
         for task, method, seed in jobs:
-            if method_spec(method).kind != "eval":
+            if method_spec(method).kind == "eval":
+                call = self.method_call(task, method, seed)[0]
+                conflicts += eval_conflicts(self.result_path(task, method, seed), call)
+            else:
                 conflicts += run_conflicts(self.folder(task, seed) / method, c.preset, self.method_sets(method), c.reset)
         if conflicts:
             more = f" (and {len(conflicts) - 3} more)" if len(conflicts) > 3 else ""
@@ -478,10 +481,12 @@ def flat_items(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 
 def run_conflicts(run_dir: Path, preset: str, sets: tuple[str, ...] | list[str], reset: str,
                   sections: tuple[str, ...] | None = None) -> list[str]:
-    """How the run in ``run_dir`` (its run.json: the preset, --set values and reset it was started with) differs
-    from one made with these, as one "RUN has key=saved (this bench: asked), ..." phrase; [] where it does not, or
-    where there is no run. Both are resolved with today's presets, so the order of the --set values and values equal
-    to a default do not count; ``sections`` limits the comparison to the config sections the run depends on."""
+    """How the run in ``run_dir`` differs from one made with these settings, as one "RUN has key=saved (this bench:
+    asked), ..." phrase; [] where it does not, or where there is no run. The run's settings are the resolved config it
+    saved (config.json, so that a preset default changed since the run counts), else its run.json's preset and --set
+    values resolved with today's presets; either way the order of the --set values and values equal to a default do
+    not count, nor do options the saved config predates. ``sections`` limits the comparison to the config sections
+    the run depends on."""
     from midas.config import apply_overrides, get_preset
 
     path = run_dir / "run.json"
@@ -489,17 +494,52 @@ def run_conflicts(run_dir: Path, preset: str, sets: tuple[str, ...] | list[str],
         return []
     try:
         saved = json.loads(path.read_text())
-        before = flat_items(apply_overrides(get_preset(saved.get("preset") or preset), list(saved.get("set") or ()))
-                            .to_dict())
+        resolved = saved_config(run_dir)
+        if resolved is None:
+            resolved = as_json(apply_overrides(get_preset(saved.get("preset") or preset), list(saved.get("set") or ())))
+        before = flat_items(resolved)
     except (OSError, json.JSONDecodeError, AttributeError, MidasError) as error:
         return [f"{path} cannot be compared ({error})"]
-    asked = flat_items(apply_overrides(get_preset(preset), list(sets)).to_dict())
-    keys = [key for key in asked if sections is None or key.split(".")[0] in sections]
-    differences = [f"{key}={json.dumps(before.get(key))} (this bench: {json.dumps(asked[key])})"
-                   for key in keys if before.get(key) != asked[key]]
+    asked = flat_items(as_json(apply_overrides(get_preset(preset), list(sets))))
+    keys = [key for key in asked if (sections is None or key.split(".")[0] in sections) and key in before]
+    differences = [f"{key}={json.dumps(before[key])} (this bench: {json.dumps(asked[key])})"
+                   for key in keys if before[key] != asked[key]]
     if saved.get("reset") not in (None, reset):
         differences.append(f"--reset {saved['reset']} (this bench: {reset})")
     return [f"{run_dir} has " + ", ".join(differences)] if differences else []
+
+
+def as_json(config: Any) -> dict[str, Any]:
+    """A Config as its config.json holds it (tuples become lists), so that the two compare equal."""
+    return json.loads(json.dumps(config.to_dict()))
+
+
+def saved_config(run_dir: Path) -> dict[str, Any] | None:
+    """The resolved config a run folder saved when it started (config.json's ``config``), None where it has none."""
+    path = run_dir / "config.json"
+    if not path.exists():
+        return None
+    config = json.loads(path.read_text()).get("config")
+    if not isinstance(config, dict):
+        raise MidasError(f"{path} holds no resolved config")
+    return config
+
+
+def eval_conflicts(result: Path, call: Call) -> list[str]:
+    """How a finished evaluation's JSON differs from the one ``call`` (a midas eval Call) would write, in its task,
+    episodes, seed and kind of reset, as one phrase; [] where it does not or where there is none."""
+    if not result.exists():
+        return []
+    try:
+        data = json.loads(result.read_text())
+        saved = {key: data.get(key) for key in ("task", "episodes", "seed")} | {"reset": data["reset"]["kind"]}
+    except (OSError, json.JSONDecodeError, KeyError, TypeError) as error:
+        return [f"{result} cannot be compared ({error})"]
+    asked = {key: call.options[key] for key in ("task", "episodes", "seed")} | {
+        "reset": call.options["reset"].split(":")[0]}
+    differences = [f"{key}={json.dumps(saved[key])} (this bench: {json.dumps(asked[key])})"
+                   for key in asked if saved[key] != asked[key]]
+    return [f"{result} has " + ", ".join(differences)] if differences else []
 
 
 def run_config(run_dir: Path) -> dict[str, Any] | None:

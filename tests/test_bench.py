@@ -6,6 +6,7 @@ import pytest
 
 from midas.bench import paired_comparisons, paired_lines, run_conflicts, table_lines
 from midas.cli import main
+from midas.config import apply_overrides, get_preset
 from midas.locks import LOCK_FILE, run_lock
 from tests.test_cli import TINY_ADAPT
 
@@ -88,6 +89,34 @@ def test_bench_refuses_runs_made_with_other_settings_before_anything_runs(tmp_pa
     assert run_conflicts(run_dir, "cpu", TINY_ADAPT, "fixed", sections=("env", "stage1")) == []
     assert "stage1.train.steps=5 (this bench: 6)" in run_conflicts(
         run_dir, "cpu", [*TINY_ADAPT, "stage1.train.steps=6"], "fixed", sections=("env", "stage1"))[0]
+
+
+def test_bench_compares_the_config_a_run_saved_and_the_size_of_an_evaluation(tmp_path, tiny_base, capsys):
+    out, cell = tmp_path / "results", tmp_path / "runs" / "door-unlock" / "s0"
+    run_dir, made_with = cell / "midas", [*TINY_ADAPT, "stage2.eval_episodes=2"]
+    run_dir.mkdir(parents=True)
+    (run_dir / "run.json").write_text(json.dumps({"run": "rl", "preset": "cpu", "reset": "fixed", "set": made_with}))
+    resolved = apply_overrides(get_preset("cpu"), made_with).to_dict()
+    assert resolved["stage2"]["tau"] == 0.05
+    # run.json alone would pass: the run was made when the preset's tau was another value; and it predates an option
+    resolved["stage2"]["tau"] = 0.01
+    del resolved["stage2"]["exploration_noise"]
+    (run_dir / "config.json").write_text(json.dumps({"task": "door-unlock", "config": resolved}))
+    assert run_conflicts(run_dir, "cpu", made_with, "fixed") == [f"{run_dir} has stage2.tau=0.01 (this bench: 0.05)"]
+    (run_dir / "config.json").write_text(json.dumps({"task": "door-unlock"}))
+    assert "cannot be compared" in run_conflicts(run_dir, "cpu", made_with, "fixed")[0]
+    # a finished evaluation of another size is not this bench's, however its policy was made
+    shutil.rmtree(run_dir)
+    evaluation = cell / "bc.eval.json"
+    evaluation.write_text(json.dumps({"task": "door-unlock", "episodes": 20, "seed": 1000, "success_rate": 0.5,
+                                      "reset": {"kind": "fixed", "config": [0.0]}}))
+    assert main(bench_argv(out, runs=cell.parent.parent, base=tiny_base, methods="bc")) == 2
+    err = capsys.readouterr().err
+    assert f"{evaluation} has episodes=20 (this bench: 2)" in err and len(err.strip().splitlines()) == 1
+    assert not (cell / "stage1").exists() and not (out / "results.json").exists()
+    evaluation.write_text(json.dumps({"task": "door-unlock", "episodes": 2, "seed": 1000, "reset": {"kind": "full"}}))
+    assert main(bench_argv(out, runs=cell.parent.parent, base=tiny_base, methods="bc")) == 2
+    assert 'has reset="full" (this bench: "fixed")' in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("args, message", [
