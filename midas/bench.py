@@ -20,7 +20,8 @@ another bench over the same runs folder that is making them. ``aggregate`` write
 average, columns methods, mean +- std over seeds, best in bold; paired comparisons of the methods; where the records
 came from), ``curves/TASK.png`` (success against env steps, mean line, std band and thin per-seed lines per method),
 ``results.json`` and ``runs/*.json`` (one per run: its final evaluation, curve, commands, minutes, resolved config,
-evaluation seed, source and the provenance its midas command recorded when it ran: commit, times, machine load). """
+evaluation seed, source and the provenance its midas command recorded when it ran: commit, times, machine load).
+"""
 
 from __future__ import annotations
 
