@@ -116,7 +116,9 @@ def test_dice_penalty_pulls_the_residual_to_zero_only_where_the_anchor_is_on():
         data = batch()
         start = residual_norm(agent, data)
         for _ in range(20):
-            agent.actor_update(data)
+            metrics = agent.actor_update(data)
+        std = agent.actor.distribution(data["embedding"], data["base_chunk"])[1].mean().item()
+        assert metrics["actor_std"] == pytest.approx(std)  # logged after the step, as the run summary reads it
         if anchored:
             assert residual_norm(agent, data) < 0.5 * start
         else:

@@ -125,8 +125,10 @@ class DiceRLAgent(ResidualActorCritic):
         distance = c.residual_scale ** 2 * delta.pow(2).sum(-1).mean(-1)  # [B]
         loss = anchored_q_loss(q, distance, mask, c.penalty_weight)
         self._step(self.actor_optimizer, self.actor.parameters(), loss)
+        with torch.no_grad():  # the pre-tanh spread of the residual, which is all DICE-RL's exploration
+            std = self.actor.distribution(embedding, base)[1].mean().item()
         return {"actor_loss": loss.item(), "actor_q": q.mean().item(), "penalty_on": mask.mean().item(),
-                "residual_norm": delta.detach().pow(2).sum(-1).sqrt().mean().item()}
+                "residual_norm": delta.detach().pow(2).sum(-1).sqrt().mean().item(), "actor_std": std}
 
     def parl_actor_update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         """PA-RL on DICE-RL's critics: the candidates are residual samples and the base chunk (zero residual), the
